@@ -1,0 +1,11 @@
+"""Configuration: `load_config(path) -> AppConfig`, typed and immutable; see docs/configuration.md."""
+
+from daemon.config.loader import dump_config, load_config, parse_config
+from daemon.config.schema import (AppConfig, Attractor, Can, Freshness, Fusion, Grid, Hypotheses, Length,
+                                  Logging, Mounting, Obd, Planner, Sensor, SpeedAdvice, Vehicle, Weights, Zenoh)
+
+__all__ = [
+    "AppConfig", "Attractor", "Can", "Freshness", "Fusion", "Grid", "Hypotheses", "Length", "Logging",
+    "Mounting", "Obd", "Planner", "Sensor", "SpeedAdvice", "Vehicle", "Weights", "Zenoh",
+    "dump_config", "load_config", "parse_config",
+]

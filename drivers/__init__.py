@@ -1,0 +1,1 @@
+"""Device drivers: sans-IO protocol codecs plus thin asyncio transports and emulators."""

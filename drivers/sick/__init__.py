@@ -1,0 +1,1 @@
+"""SICK lidars: LMS1xx (CoLa-A, CoLa-B) and LD-MRS."""

@@ -1,0 +1,46 @@
+"""Test-suite set-up: the network guard, paths to the shared data, and common fixtures."""
+
+from __future__ import annotations
+
+import os
+import sys
+from pathlib import Path
+
+import pytest
+
+TESTS = Path(__file__).resolve().parent
+ROOT = TESTS.parent
+SHARED_DATA = ROOT.parent / "shared" / "data"
+
+sys.path.insert(0, str(TESTS))
+from netguard import guard  # noqa: E402
+
+guard.install()
+# Python subprocesses (the daemon, emulators, the CLI) get the same guard through sitecustomize.
+os.environ["PYTHONPATH"] = os.pathsep.join(
+    [str(TESTS / "netguard" / "site")] + [p for p in os.environ.get("PYTHONPATH", "").split(os.pathsep) if p])
+# Compiled numba code is cached inside the work tree, never in the user's home, during tests.
+os.environ.setdefault("ATLASCAR2_CACHE_DIR", str(ROOT / ".cache"))
+
+
+@pytest.fixture(autouse=True)
+def _network_guard() -> object:
+    """Fail a test that tried to reach a non-loopback address, even if the code swallowed the error."""
+    before = len(guard.violations)
+    yield
+    new = guard.violations[before:]
+    if new:
+        pytest.fail("; ".join(new), pytrace=False)
+
+
+def shared_file(relative: str) -> Path:
+    """A file under ../shared/data, or skip the test with the reason printed."""
+    path = SHARED_DATA / relative
+    if not path.exists():
+        pytest.skip(f"real capture not available: {path} (../shared/data is absent in a user's clone)")
+    return path
+
+
+@pytest.fixture
+def shared_data() -> object:
+    return shared_file

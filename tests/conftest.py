@@ -44,3 +44,26 @@ def shared_file(relative: str) -> Path:
 @pytest.fixture
 def shared_data() -> object:
     return shared_file
+
+
+def _vcan_interfaces() -> list[str]:
+    import socket
+
+    if not hasattr(socket, "AF_CAN"):
+        return []
+    try:
+        socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW).close()
+    except OSError:
+        return []
+    net = Path("/sys/class/net")
+    return sorted(p.name for p in net.iterdir() if p.name.startswith("vcan")) if net.exists() else []
+
+
+@pytest.fixture
+def vcan_channel() -> str:
+    """The name of a SocketCAN vcan interface that is up, or skip (the qemu VM test runs these for real)."""
+    names = _vcan_interfaces()
+    if not names:
+        pytest.skip("no SocketCAN vcan interface on this kernel; tests/test_socketcan_vm.py runs these "
+                    "inside a qemu VM with a stock Debian kernel")
+    return names[0]

@@ -1,0 +1,199 @@
+"""Map a sensor's own clock to the host's monotonic clock: offset and drift from the lower envelope.
+
+A sensor stamps each scan with its own clock (LMS1xx: microseconds since start-up; LD-MRS: NTP time of the
+sweep). The host sees the bytes later, after a latency that is never negative but varies (device buffering,
+TCP, scheduling). So every sample satisfies
+
+    host_recv = offset + (1 + drift) * device_time + latency,   latency >= 0
+
+and the best line through the samples is the one *below* all of them that hugs them most closely: the lower
+envelope (the "convex hull" clock-skew estimator of network time measurement). Over a sliding window we keep
+the lower convex hull of (device time, host - device time); the fitted line is the hull's supporting line at
+the window's mean device time, which is the line below every sample with the smallest total gap to them.
+
+What this cannot know: the constant part of the latency (the smallest latency the link ever shows) is
+indistinguishable from the offset, so mapped times are "sweep time + the link's minimum latency". For a
+100 Mbit/s LAN this is well under a millisecond.
+
+Use::
+
+    mapper = DeviceClockMapper()
+    mapper.observe(scan.start_s, recv_ns)      # once per scan; callers unwrap counters first
+    sweep_host_ns = mapper.to_host_ns(scan.start_s)
+
+Until `min_samples` samples spanning `min_span_s` are in the window, no drift is estimated: the offset is the
+smallest host-minus-device difference seen (after one sample, that sample's own offset). Device time going
+backwards, or a sample that arrives impossibly early for the current estimate (the device clock jumped
+forward: restart, NTP set), resets the estimate.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections import deque
+
+log = logging.getLogger(__name__)
+
+NS_PER_S = 1_000_000_000
+
+
+class DeviceClockMapper:
+    """Offset-and-drift estimate from a device clock (float seconds) to host monotonic nanoseconds.
+
+    Parameters:
+        window_samples: at most this many samples are kept (bounded memory).
+        window_s: samples older than this much device time behind the newest are dropped.
+        min_samples, min_span_s: below either, drift is not estimated (offset only).
+        max_drift_ppm: a fitted drift beyond this is clamped (real crystals are within +-100 ppm).
+        jump_s: a sample this much earlier than the current estimate says it can be means the device
+            clock jumped forward; the estimate restarts from that sample.
+    """
+
+    def __init__(self, *, window_samples: int = 512, window_s: float = 60.0, min_samples: int = 8,
+                 min_span_s: float = 1.0, max_drift_ppm: float = 500.0, jump_s: float = 0.5) -> None:
+        if window_samples < 2:
+            raise ValueError(f"window_samples must be at least 2, got {window_samples}")
+        if not (window_s > 0 and min_span_s >= 0 and max_drift_ppm >= 0 and jump_s > 0):
+            raise ValueError("window_s and jump_s must be > 0, min_span_s and max_drift_ppm >= 0")
+        self._window_samples = window_samples
+        self._window_s = float(window_s)
+        self._min_samples = max(2, min_samples)
+        self._min_span_s = float(min_span_s)
+        self._max_drift = max_drift_ppm * 1e-6
+        self._jump_s = float(jump_s)
+        self.resets = 0
+        """How many times the estimate restarted (explicitly or on a detected clock jump)."""
+        self.last_reset_reason = ""
+        """Why the estimate last restarted automatically ("" if it never did)."""
+        self._clear()
+
+    # ------------------------------------------------------------------------------------------ public
+    def reset(self) -> None:
+        """Forget every sample (a device restart or clock change); the next sample starts a new estimate."""
+        if self._samples:
+            self.resets += 1
+        self._clear()
+
+    def _clear(self) -> None:
+        # Epoch reference: x = device_s - dev0, y = (host - host0) in s - x; y is the offset in seconds,
+        # which keeps the fitted numbers small and well conditioned.
+        self._dev0 = 0.0
+        self._host0_ns = 0
+        self._samples: deque[tuple[float, float]] = deque()
+        self._hull: list[tuple[float, float]] = []
+        self._sum_x = 0.0
+        self._last_dev: float | None = None
+        self._fit: tuple[float, float] | None = None  # (intercept a, slope b): y = a + b x
+
+    def observe(self, device_s: float, host_recv_ns: int) -> None:
+        """Add one sample: the device time a message carries and the host monotonic time it was received."""
+        if not math.isfinite(device_s):
+            raise ValueError(f"device time must be finite, got {device_s!r}")
+        if self._last_dev is not None:
+            if device_s < self._last_dev:
+                self._auto_reset(f"device time went backwards ({self._last_dev:.6f} s -> {device_s:.6f} s)")
+            else:
+                early_s = (self.to_host_ns(device_s) - host_recv_ns) / NS_PER_S
+                if early_s > self._jump_s:
+                    self._auto_reset(f"device time jumped forward (sample {early_s:.3f} s earlier than possible)")
+        if not self._samples:
+            self._dev0 = device_s
+            self._host0_ns = int(host_recv_ns)
+        x = device_s - self._dev0
+        y = (int(host_recv_ns) - self._host0_ns) / NS_PER_S - x
+        self._append(x, y)
+        self._last_dev = device_s
+        while self._samples and x - self._samples[0][0] > self._window_s:
+            self._evict()
+        while len(self._samples) > self._window_samples:
+            self._evict()
+        self._fit = None
+
+    def to_host_ns(self, device_s: float) -> int:
+        """The host monotonic time (ns) of a device time. Raises `LookupError` before the first sample."""
+        if not self._samples:
+            raise LookupError("no device time observed yet: call observe() first")
+        a, b = self._estimate()
+        x = device_s - self._dev0
+        return self._host0_ns + round((x + a + b * x) * NS_PER_S)
+
+    @property
+    def sample_count(self) -> int:
+        """Samples in the window now."""
+        return len(self._samples)
+
+    @property
+    def has_drift(self) -> bool:
+        """True once enough samples span enough time for a drift estimate (before that, drift is 0)."""
+        return self._drift_allowed()
+
+    @property
+    def drift_ppm(self) -> float:
+        """Device clock rate error in parts per million: positive = the device clock runs slow."""
+        return self._estimate()[1] * 1e6 if self._samples else 0.0
+
+    @property
+    def offset_ns(self) -> int:
+        """Host ns minus device ns at the newest sample: `to_host_ns(d) - d * 1e9` there. 0 before any sample."""
+        if self._last_dev is None or not self._samples:
+            return 0
+        return self.to_host_ns(self._last_dev) - round(self._last_dev * NS_PER_S)
+
+    # ----------------------------------------------------------------------------------------- private
+    def _auto_reset(self, reason: str) -> None:
+        log.warning("device clock estimate reset: %s", reason)
+        self.reset()
+        self.last_reset_reason = reason
+
+    def _append(self, x: float, y: float) -> None:
+        self._samples.append((x, y))
+        self._sum_x += x
+        self._hull_push(self._hull, (x, y))
+
+    @staticmethod
+    def _hull_push(hull: list[tuple[float, float]], p: tuple[float, float]) -> None:
+        # Lower hull by Andrew's monotone chain; x never decreases within an epoch.
+        if hull and p[0] <= hull[-1][0]:
+            if p[1] >= hull[-1][1]:
+                return
+            hull.pop()
+        while len(hull) >= 2:
+            (x1, y1), (x2, y2) = hull[-2], hull[-1]
+            if (x2 - x1) * (p[1] - y1) - (y2 - y1) * (p[0] - x1) > 0:
+                break
+            hull.pop()
+        hull.append(p)
+
+    def _evict(self) -> None:
+        old = self._samples.popleft()
+        self._sum_x -= old[0]
+        if self._hull and self._hull[0] == old:
+            # Points hidden behind the evicted vertex may now be on the hull: rebuild (rare, O(window)).
+            self._hull = []
+            for p in self._samples:
+                self._hull_push(self._hull, p)
+
+    def _drift_allowed(self) -> bool:
+        n = len(self._samples)
+        return (n >= self._min_samples and len(self._hull) >= 2
+                and self._samples[-1][0] - self._samples[0][0] >= self._min_span_s)
+
+    def _estimate(self) -> tuple[float, float]:
+        if self._fit is None:
+            slope = 0.0
+            if self._drift_allowed():
+                slope = self._hull_slope_at(self._sum_x / len(self._samples))
+                slope = min(self._max_drift, max(-self._max_drift, slope))
+            # The lowest line of this slope touching the samples; its minimum is attained on a hull vertex.
+            intercept = min(y - slope * x for x, y in self._hull)
+            self._fit = (intercept, slope)
+        return self._fit
+
+    def _hull_slope_at(self, x_mean: float) -> float:
+        hull = self._hull
+        for (x1, y1), (x2, y2) in zip(hull, hull[1:]):
+            if x2 >= x_mean:
+                return (y2 - y1) / (x2 - x1)
+        (x1, y1), (x2, y2) = hull[-2], hull[-1]
+        return (y2 - y1) / (x2 - x1)

@@ -19,7 +19,7 @@ $(STAMP): $(BIN)/python pyproject.toml
 	@touch $@
 
 demo: $(STAMP)
-	$(BIN)/atlascar2 check-config config/loopback.yaml
+	$(BIN)/atlascar2 demo --config config/loopback.yaml --seconds 20
 
 test: $(STAMP)
 	$(BIN)/python -m pytest $(PYTEST_ARGS)

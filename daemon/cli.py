@@ -16,12 +16,18 @@ from daemon import __version__
 
 COMMANDS: tuple[str, ...] = (
     "daemon.commands.check_config",
+    "daemon.commands.plan",
+    "daemon.commands.can_dump",
+    "drivers.sick.cli",
+    "drivers.sick.emulate_cli",
+    "daemon.commands.demo",
 )
 
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
-        prog="atlascar2", description="ATLASCAR2 local navigation and driver-assist daemon.")
+        prog="atlascar2", description="ATLASCAR2 local navigation and driver-assist daemon.",
+        allow_abbrev=False)  # else a subcommand's --log clashes with --log-level
     parser.add_argument("--version", action="version", version=f"atlascar2-nav {__version__}")
     parser.add_argument("--log-level", default="INFO", choices=["DEBUG", "INFO", "WARNING", "ERROR"],
                         help="diagnostics on stderr (default INFO)")

@@ -86,6 +86,7 @@ def test_dump_round_trips_in_yaml_units() -> None:
         ("sensors: {f: {kind: lms1xx, host: 127.0.0.1, mounting: {yaw_deg: 270}}}", "sensors.f.mounting.yaw_deg",
          "less than or equal to 180"),
         ("sensors: {f: {kind: ldmrs, host: 127.0.0.1, protocol: cola-b}}", "sensors.f", "does not fit kind"),
+        ("sensors: {f: {kind: ldmrs, host: 127.0.0.1, scan_frequency_hz: 30}}", "sensors.f", "12.5, 25.0, 50.0"),
         ("planner: {collision_mode: exact}", "planner.collision_mode", "'swept' or 'thesis'"),
         ("planner: {hypotheses: {steering_angles_deg: [0, 95]}}", "planner.hypotheses.steering_angles_deg[1]",
          "89"),

@@ -38,6 +38,9 @@ class Mounting(Section):
     """Rotation about the yawed and pitched x axis, degrees."""
 
 
+_SCAN_RATES_HZ = {"lms1xx": (25.0, 50.0), "ldmrs": (12.5, 25.0, 50.0)}
+
+
 class Sensor(Section):
     """One lidar on the car's Ethernet."""
 
@@ -70,6 +73,10 @@ class Sensor(Section):
         if self.protocol is not None and self.protocol not in allowed:
             raise ValueError(f"protocol {self.protocol!r} does not fit kind {self.kind!r}: expected one of "
                              + ", ".join(repr(p) for p in allowed))
+        rates = _SCAN_RATES_HZ[self.kind]
+        if self.scan_frequency_hz is not None and self.scan_frequency_hz not in rates:
+            raise ValueError(f"scan_frequency_hz {self.scan_frequency_hz} is not a rate a {self.kind} device "
+                             f"supports: expected one of {', '.join(str(r) for r in rates)}")
         return self
 
     @property
@@ -95,6 +102,10 @@ class Obd(Section):
     """How long to wait after a 0x78 'response pending' negative response, s."""
     pids: tuple[str, ...] = ("vehicle_speed",)
     """Standard service-01 PIDs to poll, by name (see `atlascar2 can-dump --list-pids`)."""
+    probe_retry_s: float = Field(10.0, gt=0.0, le=600.0)
+    """While no ECU answers the service-01 probe, probe again after this long, s."""
+    max_requests_per_s: float = Field(20.0, gt=0.0, le=100.0)
+    """Transmit guard: OBD-II requests beyond this rate are refused (bursts of up to 4 allowed)."""
 
 
 class Can(Section):
@@ -234,6 +245,8 @@ class Attractor(Section):
     """Fixed attractor x (ahead), m (thesis's simulation: 6)."""
     y_m: float = Field(0.0, ge=-500.0, le=500.0)
     """Fixed attractor y (left), m."""
+    heading: Radians = degrees(0.0, alias="heading_deg", ge=-180.0, le=180.0)
+    """Fixed attractor heading (the direction to arrive in; ADAP compares the nearest node's with it), degrees."""
     route_lookahead_m: float = Field(12.0, gt=0.0, le=200.0)
     """In `route` mode, the attractor is this far ahead on the line through the waypoints, m (thesis: 12)."""
 

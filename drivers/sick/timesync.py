@@ -21,6 +21,10 @@ Use::
     mapper.observe(scan.start_s, recv_ns)      # once per scan; callers unwrap counters first
     sweep_host_ns = mapper.to_host_ns(scan.start_s)
 
+Accuracy (tests/test_timesync.py): with one sample every 80 ms and 3 ms mean exponential jitter, after
+80 s the drift is within 3 ppm and mapped times within 150 us of the truth (plus the latency floor). Each
+`observe` is O(1) amortised; memory is bounded by `window_samples`.
+
 Until `min_samples` samples spanning `min_span_s` are in the window, no drift is estimated: the offset is the
 smallest host-minus-device difference seen (after one sample, that sample's own offset). Device time going
 backwards, or a sample that arrives impossibly early for the current estimate (the device clock jumped
@@ -168,11 +172,24 @@ class DeviceClockMapper:
     def _evict(self) -> None:
         old = self._samples.popleft()
         self._sum_x -= old[0]
-        if self._hull and self._hull[0] == old:
-            # Points hidden behind the evicted vertex may now be on the hull: rebuild (rare, O(window)).
+        hull = self._hull
+        if not hull or hull[0] != old:
+            return
+        # The oldest sample is always a hull vertex. Samples between it and the next vertex may now be on the
+        # hull: rebuild only that stretch. It joins hull[1:] convexly, because those samples lay above the
+        # evicted edge, so their edges into hull[1] are less steep than it.
+        if len(hull) < 2:
             self._hull = []
             for p in self._samples:
                 self._hull_push(self._hull, p)
+            return
+        x_next = hull[1][0]
+        prefix: list[tuple[float, float]] = []
+        for p in self._samples:
+            if p[0] > x_next:
+                break
+            self._hull_push(prefix, p)
+        self._hull = prefix + hull[2:]
 
     def _drift_allowed(self) -> bool:
         n = len(self._samples)

@@ -1,0 +1,136 @@
+"""The emulated car: the lidar emulators on their configured loopback ports and the ECU emulator on a python-can
+`virtual` bus, all driven by one `Scenario` (one synthetic world, one scripted motion).
+
+    rig = EmulatedCar(config, Scenario(), clock)
+    await rig.start()          # DemoError if a port is taken
+    rig.stall("ldmrs", 1.0)    # a hung device: nothing sent, socket kept open
+    await rig.stop()
+
+Only loopback sensors and the `virtual` CAN interface are accepted (`check_loopback`): the demo can never
+reach a car's network or bus.
+"""
+
+from __future__ import annotations
+
+import ipaddress
+import math
+from dataclasses import dataclass
+
+import can
+
+from daemon.clock import Clock
+from daemon.config.schema import AppConfig
+from daemon.demo.world import DemoWorld, Layout, WorldLdmrsScans, WorldLmsScans
+from daemon.errors import Atlascar2Error
+from drivers.obd2.dbc import load_dbc
+from drivers.obd2.emulator import EcuEmulator
+from drivers.obd2.motion import MotionSample, ScriptedMotion
+from drivers.obd2.state import Gear
+from drivers.sick.emulator import DeviceEmulator
+from drivers.sick.ldmrs_emulator import LdmrsEmulator
+from drivers.sick.lms_emulator import LmsEmulator
+
+
+class DemoError(Atlascar2Error):
+    """The demo cannot run with this configuration (a non-loopback sensor, a real CAN bus, a busy port)."""
+
+
+@dataclass(frozen=True)
+class Fault:
+    """Stall one sensor's emulator: it sends nothing for `duration_s`, its socket stays open (a hung device)."""
+
+    sensor: str = "ldmrs"
+    at_s: float = 8.0
+    """Seconds after the first cycle."""
+    duration_s: float = 1.0
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """What the emulated car does and what it drives past."""
+
+    layout: Layout = Layout()
+    speed_mps: float = 2.0
+    """Creeping speed the ECU emulator broadcasts, reached `ramp_s` after the start."""
+    steering_wheel_deg: float = 4.0
+    """Steering-wheel angle the ECU emulator broadcasts (positive left); the road wheels get 1/ratio of it."""
+    ramp_s: float = 1.0
+    faults: tuple[Fault, ...] = (Fault(),)
+
+    def motion(self) -> ScriptedMotion:
+        steering = math.radians(self.steering_wheel_deg)
+        return ScriptedMotion([(0.0, MotionSample(0.0, steering, Gear.D)),
+                               (self.ramp_s, MotionSample(self.speed_mps, steering, Gear.D))])
+
+
+def check_loopback(config: AppConfig) -> None:
+    """Refuse anything but loopback sensors and a `virtual` CAN bus."""
+    for name, sensor in config.sensors.items():
+        if not sensor.enabled:
+            continue
+        try:
+            loopback = ipaddress.ip_address(sensor.host).is_loopback
+        except ValueError:
+            loopback = sensor.host == "localhost"
+        if not loopback:
+            raise DemoError(f"sensor {name!r} is at {sensor.host}: the demo emulates sensors on loopback only "
+                            "(use config/loopback.yaml)")
+    if config.can.interface != "virtual":
+        raise DemoError(f"CAN interface {config.can.interface!r}: the demo drives python-can's 'virtual' bus "
+                        "only (use config/loopback.yaml)")
+    if not any(sensor.enabled for sensor in config.sensors.values()):
+        raise DemoError("no enabled sensors in the configuration")
+
+
+class EmulatedCar:
+    """Every configured, enabled sensor's emulator and the ECU emulator, seeing one `DemoWorld`."""
+
+    def __init__(self, config: AppConfig, scenario: Scenario, clock: Clock) -> None:
+        check_loopback(config)
+        self.config = config
+        self.scenario = scenario
+        self.clock = clock
+        self.motion = scenario.motion()
+        self.world = DemoWorld(scenario.layout, self.motion, clock)
+        self.emulators: dict[str, DeviceEmulator] = {}
+        self._ecu: EcuEmulator | None = None
+        self._ecu_bus: can.BusABC | None = None
+
+    async def start(self) -> None:
+        """Serve every emulator (DemoError if a port is taken), then start the car; the world starts now."""
+        self.world.start_ns = self.clock.monotonic_ns()
+        for index, (name, sensor) in enumerate(self.config.sensors.items()):
+            if not sensor.enabled:
+                continue
+            emulator: DeviceEmulator
+            if sensor.kind == "lms1xx":
+                emulator = LmsEmulator(WorldLmsScans(self.world, sensor, seed=index),
+                                       framing=sensor.effective_protocol,  # type: ignore[arg-type]
+                                       host=sensor.host, port=sensor.effective_port, clock=self.clock)
+            else:
+                emulator = LdmrsEmulator(WorldLdmrsScans(self.world, sensor, seed=index), host=sensor.host,
+                                         port=sensor.effective_port, clock=self.clock)
+            try:
+                await emulator.start()
+            except OSError as exc:
+                await self.stop()
+                raise DemoError(f"cannot serve the {name} emulator on {sensor.host}:{sensor.effective_port}: "
+                                f"{exc.strerror or exc} (is another demo or emulator running?)") from None
+            self.emulators[name] = emulator
+        self._ecu_bus = can.Bus(interface="virtual", channel=self.config.can.channel)
+        self._ecu = EcuEmulator(self._ecu_bus, load_dbc(self.config.can.dbc), motion=self.motion).start()
+
+    def stall(self, sensor: str, seconds: float) -> None:
+        """KeyError if `sensor` has no emulator."""
+        self.emulators[sensor].stall(seconds)
+
+    async def stop(self) -> None:
+        if self._ecu is not None:
+            self._ecu.stop()
+            self._ecu = None
+        if self._ecu_bus is not None:
+            self._ecu_bus.shutdown()
+            self._ecu_bus = None
+        for emulator in self.emulators.values():
+            await emulator.stop()
+        self.emulators.clear()

@@ -1,0 +1,101 @@
+"""CAN log files through python-can's readers and writers: candump `.log`, `.asc`, `.blf`, `.csv`, `.trc`.
+
+The format follows the file extension, as in `can.LogReader` / `can.Logger`. Reading yields `can.Message`s with
+their recorded timestamps (seconds); a file that is not a CAN log raises `CanLogError` with the reason, and
+reading stops at the first unreadable record with the frames read so far kept.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Iterable, Iterator
+from pathlib import Path
+
+import can
+
+from drivers.obd2.errors import CanDriverError
+
+log = logging.getLogger(__name__)
+FORMATS: dict[str, str] = {
+    ".log": "candump -l text: (timestamp) iface id#data",
+    ".asc": "Vector ASCII",
+    ".blf": "Vector binary logging format",
+    ".csv": "python-can CSV",
+    ".trc": "PEAK PCAN-View trace",
+}
+BLF_MAGIC = b"LOGG"
+
+
+class CanLogError(CanDriverError):
+    """A CAN log that cannot be read or written."""
+
+
+def _check_suffix(path: Path) -> None:
+    if path.suffix.lower() not in FORMATS:
+        raise CanLogError(f"{path}: unsupported CAN log format {path.suffix!r}; use one of "
+                          + ", ".join(sorted(FORMATS)))
+
+
+def read_log(path: str | Path) -> Iterator[can.Message]:
+    """The frames of a CAN log, in file order. Raises `CanLogError` when the file cannot be opened or parsed."""
+    path = Path(path)
+    _check_suffix(path)
+    if not path.is_file():
+        raise CanLogError(f"{path}: no such CAN log")
+    if path.suffix.lower() == ".blf":
+        with path.open("rb") as head:  # python-can's BLF reader leaks its file on a bad header
+            if head.read(4) != BLF_MAGIC:
+                raise CanLogError(f"{path}: not a BLF file (no 'LOGG' signature)")
+    count = 0
+    try:
+        kwargs = {"relative_timestamp": False} if path.suffix.lower() == ".asc" else {}
+        reader = can.LogReader(str(path), **kwargs)
+    except Exception as exc:  # python-can's readers raise whatever their parser hits
+        raise CanLogError(f"{path}: cannot open as {FORMATS[path.suffix.lower()]}: {exc}") from exc
+    try:
+        for msg in reader:
+            count += 1
+            yield msg
+    except Exception as exc:
+        raise CanLogError(f"{path}: unreadable after {count} frames: {exc}") from exc
+    finally:
+        stop = getattr(reader, "stop", None)
+        if stop is not None:
+            stop()
+
+
+def write_log(path: str | Path, messages: Iterable[can.Message], *, channel: str = "can0") -> int:
+    """Write `messages` to `path` in the format of its extension; returns the number written."""
+    path = Path(path)
+    _check_suffix(path)
+    count = 0
+    try:
+        with can.Logger(str(path)) as writer:
+            for msg in messages:
+                if msg.channel is None:
+                    msg = can.Message(timestamp=msg.timestamp, arbitration_id=msg.arbitration_id,
+                                      is_extended_id=msg.is_extended_id, is_remote_frame=msg.is_remote_frame,
+                                      is_error_frame=msg.is_error_frame, dlc=msg.dlc, data=msg.data,
+                                      channel=channel, is_rx=msg.is_rx)
+                writer.on_message_received(msg)
+                count += 1
+    except Exception as exc:
+        raise CanLogError(f"{path}: cannot write: {exc}") from exc
+    return count
+
+
+class LogRecorder(can.Listener):
+    """A notifier listener that records the bus to a log file (any supported format)."""
+
+    def __init__(self, path: str | Path) -> None:
+        path = Path(path)
+        _check_suffix(path)
+        self._writer = can.Logger(str(path))
+        self.count = 0
+
+    def on_message_received(self, msg: can.Message) -> None:
+        self._writer.on_message_received(msg)
+        self.count += 1
+
+    def stop(self) -> None:
+        self._writer.stop()

@@ -1,0 +1,204 @@
+"""The vehicle state the planner reads: speed, steering-wheel and road-wheel angle, gear, each with its source
+and receive time, and never a stale value.
+
+`VehicleStateTracker` takes decoded broadcast samples and OBD-II answers (each with its monotonic receive time
+from `daemon.clock`) and, on `snapshot(now_ns)`, returns an immutable `VehicleState` in which every field is a
+`Reading`: a fresh value with its source and age, or `None` with the reason. Speed prefers the fine broadcast
+(0x215), then OBD-II PID 0x0D, then the coarse broadcast (0x412).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+from enum import Enum
+from typing import Generic, TypeVar
+
+from daemon.clock import ns_to_seconds
+from daemon.config.schema import Freshness, Vehicle
+from drivers.obd2 import dbc
+from drivers.obd2.broadcast import BroadcastSample
+
+T = TypeVar("T")
+KMH = 1000.0 / 3600.0
+
+
+class Source(str, Enum):
+    BROADCAST = "broadcast"
+    """A broadcast frame decoded with the DBC (0x215 fine speed, 0x236 steering, 0x418 gear)."""
+    BROADCAST_COARSE = "broadcast_coarse"
+    """The integer km/h of frame 0x412: the last resort for speed."""
+    OBD = "obd"
+    """An OBD-II service-01 answer."""
+
+
+class Gear(str, Enum):
+    """The selected gear (frame 0x418 D0). B and C are the i-MiEV's regenerative-braking drive modes."""
+
+    P = "P"
+    R = "R"
+    N = "N"
+    D = "D"
+    B = "B"
+    C = "C"
+
+    @classmethod
+    def from_raw(cls, raw: int) -> "Gear | None":
+        return _GEAR_CODES.get(raw)
+
+
+GEAR_RAW: dict[Gear, int] = {Gear.P: 0x50, Gear.R: 0x52, Gear.N: 0x4E, Gear.D: 0x44, Gear.B: 0x83, Gear.C: 0x32}
+_GEAR_CODES = {raw: gear for gear, raw in GEAR_RAW.items()}
+GEAR_INVALID_RAW = 0xFF
+
+
+@dataclass(frozen=True, slots=True)
+class Reading(Generic[T]):
+    """One field of the state: `value` with its `source`, receive time and age, or `None` and `reason`."""
+
+    value: T | None
+    source: Source | None = None
+    recv_ns: int | None = None
+    age_s: float | None = None
+    reason: str | None = None
+
+    @property
+    def available(self) -> bool:
+        return self.value is not None
+
+    def as_dict(self) -> dict[str, object]:
+        value: object = self.value.value if isinstance(self.value, Enum) else self.value
+        return {"value": value, "source": self.source.value if self.source else None,
+                "age_s": None if self.age_s is None else round(self.age_s, 6), "reason": self.reason}
+
+
+@dataclass(frozen=True, slots=True)
+class RawValues:
+    """The last values as decoded, fresh or not, in the DBC's units: for `can-dump` and calibration."""
+
+    steering_wheel_deg: float | None = None
+    steering_wheel_rate_deg_s: float | None = None
+    steering_counter: int | None = None
+    speed_fine_kmh: float | None = None
+    speed_coarse_kmh: float | None = None
+    speed_obd_kmh: float | None = None
+    odometer_km: int | None = None
+    gear_code: int | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class VehicleState:
+    """Everything known about the car's motion at `time_ns` (monotonic). SI units: m/s and rad.
+
+    `speed` is the magnitude (the broadcast and OBD speeds carry no sign): with gear R the car moves backwards.
+    Angles are positive to the left; `steering_wheel_angle` is the hand wheel, `road_wheel_angle` the front
+    wheels, through `Vehicle.steering_ratio` and `steering_wheel_offset`.
+    """
+
+    time_ns: int
+    speed: Reading[float]
+    steering_wheel_angle: Reading[float]
+    road_wheel_angle: Reading[float]
+    gear: Reading[Gear]
+    raw: RawValues
+
+    def as_dict(self) -> dict[str, object]:
+        return {"time_ns": self.time_ns, "speed_mps": self.speed.as_dict(),
+                "steering_wheel_angle_rad": self.steering_wheel_angle.as_dict(),
+                "road_wheel_angle_rad": self.road_wheel_angle.as_dict(),
+                "gear": self.gear.as_dict(), "raw": asdict(self.raw)}
+
+
+@dataclass(frozen=True, slots=True)
+class _Last:
+    value: object
+    recv_ns: int
+
+
+class VehicleStateTracker:
+    """Keeps the last value of each input; `snapshot(now_ns)` applies the freshness limits."""
+
+    def __init__(self, vehicle: Vehicle, freshness: Freshness) -> None:
+        self.vehicle = vehicle
+        self.freshness = freshness
+        self._speed_fine: _Last | None = None
+        self._speed_coarse: _Last | None = None
+        self._speed_obd: _Last | None = None
+        self._steering: _Last | None = None
+        self._gear: _Last | None = None
+        self._raw: dict[str, object] = {}
+        self.obd_status: str = "disabled"
+        """Set by the OBD-II client (`ObdStatus.state`), quoted when OBD speed is missing."""
+
+    # -- inputs
+    def on_broadcast(self, sample: BroadcastSample) -> None:
+        signals, frame_id = sample.signals, sample.frame_id
+        if frame_id == dbc.SPEED_FINE_ID:
+            kmh = signals[dbc.SPEED_FINE]
+            self._speed_fine = _Last(kmh * KMH, sample.recv_ns)
+            self._raw.update(speed_fine_kmh=kmh)
+        elif frame_id == dbc.STEERING_ID:
+            deg = signals[dbc.STEERING_ANGLE]
+            self._steering = _Last(math.radians(deg), sample.recv_ns)
+            self._raw.update(steering_wheel_deg=deg,
+                                 steering_wheel_rate_deg_s=signals[dbc.STEERING_RATE],
+                                 steering_counter=int(signals[dbc.STEERING_COUNTER]))
+        elif frame_id == dbc.GEAR_ID:
+            code = int(signals[dbc.GEAR])
+            self._gear = _Last(code, sample.recv_ns)
+            self._raw.update(gear_code=code)
+        elif frame_id == dbc.SPEED_ODOMETER_ID:
+            kmh = signals[dbc.SPEED_COARSE]
+            self._speed_coarse = _Last(kmh * KMH, sample.recv_ns)
+            self._raw.update(speed_coarse_kmh=kmh, odometer_km=int(signals[dbc.ODOMETER]))
+
+    def on_obd_speed(self, speed_mps: float, recv_ns: int) -> None:
+        self._speed_obd = _Last(speed_mps, recv_ns)
+        self._raw.update(speed_obd_kmh=round(speed_mps / KMH, 3))
+
+    # -- output
+    def snapshot(self, now_ns: int) -> VehicleState:
+        speed = self._speed(now_ns)
+        steering = self._fresh(self._steering, now_ns, self.freshness.steering_s, Source.BROADCAST,
+                               "steering-wheel angle (0x236)")
+        if steering.value is not None:
+            road = Reading(self.vehicle.road_wheel_from_steering_wheel(steering.value), steering.source,
+                           steering.recv_ns, steering.age_s)
+        else:
+            road = Reading(None, reason=steering.reason)
+        return VehicleState(now_ns, speed, steering, road, self._gear_reading(now_ns),
+                            RawValues(**self._raw))  # type: ignore[arg-type]
+
+    def _speed(self, now_ns: int) -> Reading[float]:
+        limit = self.freshness.speed_s
+        candidates = ((self._speed_fine, Source.BROADCAST, "broadcast fine speed (0x215)"),
+                      (self._speed_obd, Source.OBD, f"OBD-II speed (PID 0x0D, OBD {self.obd_status})"),
+                      (self._speed_coarse, Source.BROADCAST_COARSE, "broadcast coarse speed (0x412)"))
+        reasons = []
+        for last, source, label in candidates:
+            reading = self._fresh(last, now_ns, limit, source, label)
+            if reading.value is not None:
+                return reading
+            reasons.append(reading.reason)
+        return Reading(None, reason="no fresh speed: " + "; ".join(r for r in reasons if r))
+
+    def _gear_reading(self, now_ns: int) -> Reading[Gear]:
+        reading = self._fresh(self._gear, now_ns, self.freshness.gear_s, Source.BROADCAST, "gear (0x418)")
+        if reading.value is None:
+            return reading  # type: ignore[return-value]
+        code = int(reading.value)  # type: ignore[arg-type]
+        gear = Gear.from_raw(code)
+        if gear is None:
+            why = "gear reads invalid (0xFF: key off)" if code == GEAR_INVALID_RAW else f"unknown gear code 0x{code:02X}"
+            return Reading(None, Source.BROADCAST, reading.recv_ns, reading.age_s, why)
+        return Reading(gear, reading.source, reading.recv_ns, reading.age_s)
+
+    @staticmethod
+    def _fresh(last: _Last | None, now_ns: int, limit_s: float, source: Source, label: str) -> Reading:  # type: ignore[type-arg]
+        if last is None:
+            return Reading(None, reason=f"{label}: never received")
+        age = ns_to_seconds(now_ns - last.recv_ns)
+        if age > limit_s:
+            return Reading(None, reason=f"{label}: {age:.3f} s old (limit {limit_s:g} s)")
+        return Reading(last.value, source, last.recv_ns, max(0.0, age))  # type: ignore[arg-type]
+

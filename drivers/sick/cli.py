@@ -1,0 +1,104 @@
+"""`atlascar2 decode FILE`: decode a captured SICK byte stream, one JSON object per telegram.
+
+    atlascar2 decode capture.bin                                  # raw TCP stream, protocol detected
+    atlascar2 decode lms.json --input wireshark-json --no-values  # Wireshark JSON export, headers only
+    atlascar2 decode ldmrs.hexlog --protocol ldmrs | jq .type
+
+Every telegram becomes one line of JSON: `index`, `protocol`, `time_s` (capture time, where the input has
+one), `skipped_bytes` (garbage before it), then the message's own fields (`LmsScan`: every header field,
+channel metadata and values, ranges in m and validity; LD-MRS: header and body fields). A telegram that cannot
+be framed or decoded becomes `{"index": .., "error": .., "error_type": ..}` and decoding goes on. The last line
+is `{"summary": {...}}` with counts per message type, errors per kind and skipped bytes. Exit status 0, or 1
+with `--strict` when there was any error; 2 when the file cannot be read.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import Any
+
+PROTOCOLS = ("auto", "cola-a", "cola-b", "ldmrs")
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "decode", help="decode a captured SICK byte stream (CoLa-A, CoLa-B, LD-MRS) to JSON lines",
+        description="Decode FILE, a byte stream as captured from a SICK sensor's TCP connection (telegrams "
+                    "back to back, any junk between them), and print one JSON object per telegram, then a "
+                    "summary line. See docs/sick.md.")
+    parser.add_argument("file", help="capture file")
+    parser.add_argument("--protocol", "-p", choices=PROTOCOLS, default="auto",
+                        help="wire protocol (default: detected from the first start markers)")
+    parser.add_argument("--input", "-i", choices=("auto", "raw", "hex", "wireshark-json", "text"),
+                        default="auto", help="file format: raw bytes, hex text (one chunk per line), a "
+                        "Wireshark JSON export, or CoLa-A telegrams as text lines without STX/ETX "
+                        "(default: detected)")
+    parser.add_argument("--no-values", action="store_true",
+                        help="leave out the per-beam values (headers and channel metadata only)")
+    parser.add_argument("--min-range", type=float, default=None, metavar="M",
+                        help="ranges below this are invalid, m (default 0.5)")
+    parser.add_argument("--max-range", type=float, default=None, metavar="M",
+                        help="ranges beyond this are invalid, m (default 50 for LMS1xx, 300 for LD-MRS)")
+    parser.add_argument("--summary-only", action="store_true", help="print only the summary line")
+    parser.add_argument("--strict", action="store_true", help="exit 1 if any telegram could not be decoded")
+    parser.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    import json
+
+    from drivers.sick.capture import CaptureError, detect_format, read_capture_chunks
+    from drivers.sick.decode_stream import StreamDecoder, detect_protocol
+
+    path = Path(args.file)
+    if not path.is_file():
+        print(f"atlascar2 decode: {path}: no such file", file=sys.stderr)
+        return 2
+    fmt = detect_format(path) if args.input == "auto" else args.input
+    try:
+        chunks = list(read_capture_chunks(path, fmt))
+    except (CaptureError, OSError) as exc:
+        print(f"atlascar2 decode: {exc}", file=sys.stderr)
+        return 2
+    protocol = args.protocol
+    if protocol == "auto":
+        protocol = detect_protocol(b"".join(chunk for _, chunk in chunks[:64])[:1 << 20])
+        if protocol is None:
+            print(f"atlascar2 decode: {path}: no CoLa-A, CoLa-B or LD-MRS start marker found; "
+                  "give --protocol and check --input", file=sys.stderr)
+            return 2
+    options: dict[str, Any] = {}
+    if args.min_range is not None:
+        options["min_range_m"] = args.min_range
+    if args.max_range is not None:
+        options["max_range_m"] = args.max_range
+    decoder = StreamDecoder(protocol, values=not args.no_values, **options)
+    out = sys.stdout
+    for time_s, chunk in chunks:
+        for record in decoder.feed(chunk, time_s):
+            if not args.summary_only:
+                out.write(json.dumps(record, separators=(",", ":"), default=_json_default) + "\n")
+    for record in decoder.finish():
+        if not args.summary_only:
+            out.write(json.dumps(record, separators=(",", ":"), default=_json_default) + "\n")
+    summary = decoder.summary()
+    summary["input"] = fmt
+    summary["file"] = str(path)
+    out.write(json.dumps({"summary": summary}, separators=(",", ":")) + "\n")
+    return 1 if args.strict and summary["errors"] else 0
+
+
+def _json_default(value: Any) -> Any:
+    import numpy as np
+
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, bytes):
+        return value.hex()
+    if isinstance(value, tuple):
+        return list(value)
+    return str(value)

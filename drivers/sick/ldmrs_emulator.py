@@ -1,0 +1,215 @@
+"""An LD-MRS emulator on the shared `DeviceEmulator` base: answers the commands as the device does and
+streams scans at the configured rate (12.5 Hz by default) from a source.
+
+    emu = LdmrsEmulator(SyntheticScans())        # or CaptureScans.from_file("...hexlog"), or the simulator
+    port = await emu.start()                     # 127.0.0.1, a free port (port=0)
+
+Device behaviour:
+- one device, shared by every connection: its parameters, whether it measures, and its clock (seconds since
+  the emulated power-on, `power_on_s` at start, running `drift_ppm` fast or slow; `SetNTPSeconds` /
+  `SetNTPFraction` set it);
+- it measures from power-on (`measuring=True`), as the device does; `StopMeasure` / `StartMeasure` switch it;
+- replies echo the command id; an unknown command, an unknown parameter or an unsupported value gets the id
+  with bit 15 set (failure); `Reset` has no reply: the device restarts (connections drop, its clock starts
+  again from 0);
+- each scan is restamped: scan number, sweep start/end from the device clock (the sweep takes 27.5 % of the
+  period and ends 2 ms before the message is sent, as in the 2012 capture), mirror side alternating; scans
+  and error/warning messages go out only when their data output flag (parameter 0x1012, active low) is on.
+
+Faults beyond the base's (drop, refuse, stall, garbage, truncate, delay): `fail_commands` (a set of command ids
+answered with failure), `send_message(message)` (e.g. an `LdmrsErrorWarning` with error bits, to every client
+now), `warning_every_scan` (a warning message after every scan, as the 2012 capture shows).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+
+from daemon.clock import Clock
+from drivers.sick import ldmrs as L
+from drivers.sick.emulator import DeviceEmulator, ScanSource, Session
+from drivers.sick.errors import SickProtocolError
+from drivers.sick.ldmrs_synthetic import SyntheticScans, restamp_scan_body
+
+log = logging.getLogger(__name__)
+
+SCAN_FREQUENCY_VALUES = {3200: 12.5, 6400: 25.0, 12800: 50.0}
+"""Parameter 0x1102 values (1/256 Hz) the device accepts."""
+
+DEFAULT_PARAMETERS = {
+    L.PARAM_IP_ADDRESS: 0xC0A8000A,  # 192.168.0.10 (reported only; the emulator always binds loopback)
+    L.PARAM_TCP_PORT: 12002,
+    L.PARAM_SUBNET_MASK: 0xFFFFFF00,
+    L.PARAM_GATEWAY: 0xC0A80001,
+    L.PARAM_DATA_OUTPUT_FLAGS: L.data_output_flags(scans=True, objects=False, errors=True),
+    L.PARAM_START_ANGLE: 1600,
+    L.PARAM_END_ANGLE: (-1920) & 0xFFFFFFFF,
+    L.PARAM_SCAN_FREQUENCY: 3200,
+}
+
+SWEEP_FRACTION = 0.275
+"""Part of the period the sweep takes (0.022 s of 0.080 s in the capture)."""
+SEND_DELAY_S = 0.002
+"""Between the end of the sweep and the message's header time, in the capture."""
+
+
+class LdmrsSession(Session):
+    """One client's connection; the device state lives in the emulator."""
+
+    def __init__(self, emulator: "LdmrsEmulator") -> None:
+        self.emu = emulator
+        self.framer = L.LdmrsFramer()
+        self.protocol_errors = 0
+
+    @property
+    def streaming(self) -> bool:  # type: ignore[override]
+        return self.emu.measuring
+
+    def receive(self, data: bytes) -> list[bytes]:
+        self.framer.feed(data)
+        replies: list[bytes] = []
+        while True:
+            try:
+                frame = self.framer.next_frame()
+                if frame is None:
+                    return replies
+                if frame.data_type != L.DATA_TYPE_COMMAND:
+                    log.debug("emulator: ignoring a %s message from the client", frame.type_name)
+                    continue
+                command = L.decode_command(frame.body)
+            except SickProtocolError as exc:
+                self.protocol_errors += 1
+                log.debug("emulator: bad message from the client: %s", exc)
+                continue
+            reply = self.emu.answer(command)
+            if reply is not None:
+                replies.append(self.emu.frame(reply))
+
+    def next_stream_telegram(self) -> bytes | None:
+        return self.emu.next_stream_bytes()
+
+
+class LdmrsEmulator(DeviceEmulator):
+    """An LD-MRS on a TCP port; scans from `source` (scan bodies: synthetic, a capture, the simulator)."""
+
+    name = "ldmrs-emulator"
+
+    def __init__(self, source: ScanSource[bytes] | None = None, *, host: str = "127.0.0.1", port: int = 0,
+                 clock: Clock | None = None, power_on_s: float = 100.0, drift_ppm: float = 0.0,
+                 measuring: bool = True, device_id: int = 0,
+                 status: L.DeviceStatus | None = None) -> None:
+        super().__init__(host, port, clock=clock)
+        self.source: ScanSource[bytes] = source if source is not None else SyntheticScans()
+        self.parameters = dict(DEFAULT_PARAMETERS)
+        self.measuring = measuring
+        self.device_id = device_id
+        self.drift_ppm = drift_ppm
+        self.status = status or L.DeviceStatus(
+            firmware_version=0x2810, fpga_version=0x1300, scanner_status=0x030B, temperature_raw=470,
+            serial_year_week=0x0911, serial_counter=42, fpga_date=(0x2009, 0x0312, 0x1500),
+            dsp_date=(0x2009, 0x0312, 0x1600))
+        self.fail_commands: set[int] = set()
+        """Command ids the emulated device answers with failure (bit 15), to exercise error paths."""
+        self.warning_every_scan: L.LdmrsErrorWarning | None = None
+        self.commands_received: list[L.LdmrsCommand] = []
+        self._set_clock(power_on_s)
+        self._scan_number = 0
+        self._mirror_rear = False
+
+    # ------------------------------------------------------------------------------------------ clock
+    def _set_clock(self, device_s: float) -> None:
+        self._clock_ref_ns = self.clock.monotonic_ns()
+        self._clock_ref_s = device_s
+
+    def device_time_s(self) -> float:
+        """The emulated device clock: seconds since power-on, or NTP seconds once set."""
+        elapsed = (self.clock.monotonic_ns() - self._clock_ref_ns) / 1e9
+        return self._clock_ref_s + elapsed * (1 + self.drift_ppm * 1e-6)
+
+    def device_ntp(self) -> int:
+        return L.seconds_to_ntp(min(max(self.device_time_s(), 0.0), 2.0**32 - 1))
+
+    # ---------------------------------------------------------------------------------------- device
+    @property
+    def period_s(self) -> float:  # type: ignore[override]
+        return 256.0 / self.parameters[L.PARAM_SCAN_FREQUENCY]
+
+    def new_session(self) -> LdmrsSession:
+        return LdmrsSession(self)
+
+    def frame(self, message: L.LdmrsMessage) -> bytes:
+        return L.encode_message(message, ntp=self.device_ntp(), device_id=self.device_id)
+
+    def output_enabled(self, bit: int) -> bool:
+        return not self.parameters[L.PARAM_DATA_OUTPUT_FLAGS] & bit  # active low
+
+    def answer(self, command: L.LdmrsCommand) -> L.LdmrsReply | None:
+        """The device's reply to one command (None: no reply, as for Reset)."""
+        self.commands_received.append(command)
+        del self.commands_received[:-100]
+        cid = command.command_id if not isinstance(command, L.UnknownCommand) else command.raw_id
+        if cid in self.fail_commands:
+            return L.LdmrsReply(cid, failed=True)
+        if isinstance(command, L.GetStatus):
+            return L.status_reply(self.status)
+        if isinstance(command, L.StartMeasure):
+            self.measuring = True
+        elif isinstance(command, L.StopMeasure):
+            self.measuring = False
+        elif isinstance(command, L.SetParameter):
+            if not self._parameter_ok(command.parameter, command.value):
+                return L.LdmrsReply(cid, failed=True)
+            self.parameters[command.parameter] = command.value
+        elif isinstance(command, L.GetParameter):
+            if command.parameter not in self.parameters:
+                return L.LdmrsReply(cid, failed=True)
+            return L.parameter_reply(command.parameter, self.parameters[command.parameter])
+        elif isinstance(command, L.SetNtpSeconds):
+            self._set_clock(command.seconds + math.modf(self.device_time_s())[0])
+        elif isinstance(command, L.SetNtpFraction):
+            self._set_clock(math.floor(self.device_time_s()) + command.fraction / 2.0**32)
+        elif isinstance(command, L.ResetDefaults):
+            self.parameters = dict(DEFAULT_PARAMETERS)
+        elif isinstance(command, L.Reset):
+            self.power_cycle()
+            return None
+        elif not isinstance(command, L.SaveConfig):
+            return L.LdmrsReply(cid, failed=True)
+        return L.LdmrsReply(cid)
+
+    def _parameter_ok(self, parameter: int, value: int) -> bool:
+        if parameter not in self.parameters:
+            return False
+        if parameter == L.PARAM_SCAN_FREQUENCY:
+            return value in SCAN_FREQUENCY_VALUES
+        return True
+
+    def power_cycle(self) -> None:
+        """The device restarts: every connection drops, its clock starts from 0, it measures again."""
+        self.drop_connections()
+        self._set_clock(0.0)
+        self.measuring = True
+
+    def send_message(self, message: L.LdmrsMessage) -> None:
+        """Write one message to every client now (e.g. an error message)."""
+        self.send_garbage(self.frame(message))
+
+    def next_stream_bytes(self) -> bytes | None:
+        """The next scan (and the per-scan warning, if set), framed, or None (nothing this period)."""
+        out = b""
+        if self.output_enabled(L.OUTPUT_SCAN):
+            body = self.source.next_scan()
+            if body is None:
+                return None
+            now = self.device_time_s()
+            end = max(0.0, now - SEND_DELAY_S)
+            start = max(0.0, end - SWEEP_FRACTION * self.period_s)
+            self._scan_number = (self._scan_number + 1) & 0xFFFF
+            self._mirror_rear = not self._mirror_rear
+            body = restamp_scan_body(body, scan_number=self._scan_number, start_ntp=L.seconds_to_ntp(start),
+                                     end_ntp=L.seconds_to_ntp(end), mirror_rear=self._mirror_rear)
+            out += L.LdmrsFrame(L.DATA_TYPE_SCAN, body, device_id=self.device_id, ntp=self.device_ntp()).encode()
+        if self.warning_every_scan is not None and self.output_enabled(L.OUTPUT_ERRORS):
+            out += self.frame(self.warning_every_scan)
+        return out or None

@@ -1,0 +1,344 @@
+"""The asyncio TCP link both SICK drivers build on: connect, configure, stream, detect silence, reconnect.
+
+A driver subclasses `SensorLink` and fills in three hooks; the base owns the socket, the timing and the
+state machine, and never parses a byte itself (the codecs are sans-IO):
+
+    class MyClient(SensorLink[MyScan]):
+        def reset(self) -> None:                           # a new connection: fresh framer/codec state
+            self.framer = MyFramer()
+        async def configure(self, conn: Connection) -> None:   # the start-up exchange
+            await conn.send(request_bytes)
+            data, recv_ns = await conn.receive(timeout_s=1.0)  # raises LinkTimeout
+            ...                                               # raise DeviceError / SickProtocolError to fail
+        def feed(self, data: bytes, recv_ns: int) -> None:  # streaming bytes
+            for scan in decode(data):
+                self.deliver(scan, recv_ns, sweep_ns=...)     # -> on_scan(ReceivedScan)
+
+    client = MyClient("127.0.0.1", 2112, clock=SystemClock(), on_scan=print, on_state=print)
+    task = client.start()          # or: await client.run()
+    ...
+    await client.stop()
+
+States (reported to `on_state(StateChange)` with the monotonic time of the change):
+CONNECTING -> CONFIGURING -> STREAMING (first scan delivered) -> STALE (no scan for `silence_timeout_s`:
+the socket may be half-open) -> CONNECTING ...; ERROR(reason) after a refused connection, a connect timeout,
+a failed start-up exchange or a device error, then CONNECTING again after the backoff; STOPPED after `stop()`.
+The backoff doubles from `backoff_initial_s` to at most `backoff_max_s` (1 s) and starts over once a
+connection has streamed.
+
+All timing goes through the `Clock` (timeouts, the silence watchdog, backoff, stamps).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import enum
+import logging
+from collections.abc import Awaitable, Callable
+from dataclasses import dataclass
+from typing import Generic, TypeVar
+
+from daemon.clock import Clock, Stamped, SystemClock, seconds_to_ns
+from drivers.sick.errors import SickProtocolError
+
+log = logging.getLogger(__name__)
+
+ScanT = TypeVar("ScanT")
+R = TypeVar("R")
+
+READ_SIZE = 65536
+
+
+class LinkState(enum.Enum):
+    CONNECTING = "connecting"
+    CONFIGURING = "configuring"
+    STREAMING = "streaming"
+    STALE = "stale"
+    ERROR = "error"
+    STOPPED = "stopped"
+
+
+@dataclass(frozen=True, slots=True)
+class StateChange:
+    """One state transition of a link."""
+
+    sensor: str
+    state: LinkState
+    reason: str
+    """Why (always set for ERROR and STALE; e.g. 'connection refused', 'sFA 2: unknown method index')."""
+    at_ns: int
+    """Monotonic time of the change (the link's clock)."""
+
+
+@dataclass(frozen=True, slots=True)
+class ReceivedScan(Generic[ScanT]):
+    """A scan as delivered to `on_scan`: the decoded scan and its times on the host's monotonic clock."""
+
+    sensor: str
+    scan: ScanT
+    recv_ns: int
+    """When the bytes that completed this scan were read from the socket."""
+    sweep_ns: int
+    """When the device measured it (device time mapped to host time); `recv_ns` when no mapping exists."""
+    device_time_s: float | None = None
+    """The device's own time stamp of the scan (unwrapped), if it has one."""
+
+    def stamped(self) -> Stamped[ScanT]:
+        """The scan as a `Stamped` value with its receive time, for freshness checks."""
+        return Stamped(self.scan, self.recv_ns)
+
+    def age_s(self, clock: Clock) -> float:
+        """Seconds since the scan's bytes were received."""
+        return (clock.monotonic_ns() - self.recv_ns) / 1e9
+
+
+class LinkTimeout(SickProtocolError):
+    """No answer from the device within the time allowed."""
+
+
+class LinkClosed(SickProtocolError):
+    """The device closed the connection."""
+
+
+async def race_clock(clock: Clock, awaitable: Awaitable[R], timeout_s: float, what: str) -> R:
+    """Await `awaitable`, or raise LinkTimeout after `timeout_s` of `clock` time."""
+    task = asyncio.ensure_future(awaitable)
+    if task.done():
+        return task.result()
+    timer = asyncio.ensure_future(clock.sleep(timeout_s))
+    try:
+        done, _ = await asyncio.wait({task, timer}, return_when=asyncio.FIRST_COMPLETED)
+    except BaseException:
+        task.cancel()
+        timer.cancel()
+        raise
+    if task in done:
+        timer.cancel()
+        return task.result()
+    task.cancel()
+    with contextlib.suppress(BaseException):
+        await task
+    raise LinkTimeout(f"{what}: no answer within {timeout_s:g} s")
+
+
+class Connection:
+    """One TCP connection as the start-up exchange sees it."""
+
+    def __init__(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter, clock: Clock) -> None:
+        self.reader = reader
+        self.writer = writer
+        self.clock = clock
+
+    async def send(self, data: bytes) -> None:
+        self.writer.write(data)
+        await self.writer.drain()
+
+    async def receive(self, timeout_s: float, what: str = "device reply") -> tuple[bytes, int]:
+        """The next chunk of bytes and its receive time (monotonic ns); LinkTimeout, LinkClosed."""
+        data = await race_clock(self.clock, self.reader.read(READ_SIZE), timeout_s, what)
+        if not data:
+            raise LinkClosed("the device closed the connection")
+        return data, self.clock.monotonic_ns()
+
+
+class SensorLink(Generic[ScanT]):
+    """Reconnecting TCP client base. Subclasses implement `reset`, `configure` and `feed` (see module doc)."""
+
+    def __init__(self, host: str, port: int, *, name: str = "sick", clock: Clock | None = None,
+                 on_scan: Callable[[ReceivedScan[ScanT]], None] | None = None,
+                 on_state: Callable[[StateChange], None] | None = None,
+                 connect_timeout_s: float = 2.0, silence_timeout_s: float = 0.5,
+                 backoff_initial_s: float = 0.05, backoff_max_s: float = 1.0) -> None:
+        if connect_timeout_s <= 0 or silence_timeout_s <= 0 or backoff_initial_s <= 0 or backoff_max_s <= 0:
+            raise ValueError("timeouts and backoff times must be positive")
+        self.host = host
+        self.port = port
+        self.name = name
+        self.clock: Clock = clock or SystemClock()
+        self.on_scan = on_scan
+        self.on_state = on_state
+        self.connect_timeout_s = connect_timeout_s
+        self.silence_timeout_s = silence_timeout_s
+        self.backoff_initial_s = backoff_initial_s
+        self.backoff_max_s = backoff_max_s
+        self.state = LinkState.STOPPED
+        self.reason = ""
+        self.connects = 0
+        """Connections that completed the start-up exchange."""
+        self.scans = 0
+        self.device_errors = 0
+        self.last_device_error = ""
+        self._stopping = False
+        self._task: asyncio.Task[None] | None = None
+        self._writer: asyncio.StreamWriter | None = None
+        self._last_scan_ns = 0
+        self._session_scans = 0
+        self._drop: tuple[LinkState, str] | None = None  # why this side ended the connection
+
+    # ----------------------------------------------------------------------------------- subclass hooks
+    def reset(self) -> None:
+        """A new connection starts: drop all codec state of the previous one."""
+
+    async def configure(self, conn: Connection) -> None:
+        """The start-up exchange. Return when the device will stream; raise to fail this connection."""
+
+    def feed(self, data: bytes, recv_ns: int) -> None:
+        """Bytes read while streaming; call `deliver()` for every complete scan."""
+        raise NotImplementedError
+
+    async def shutdown(self, conn: Connection) -> None:
+        """Called on `stop()` while connected, before closing (e.g. cancel the scan subscription)."""
+
+    # ------------------------------------------------------------------------------------ for subclasses
+    def deliver(self, scan: ScanT, recv_ns: int, sweep_ns: int | None = None,
+                device_time_s: float | None = None) -> None:
+        """Hand one scan to the consumer; the first one after a (re)connect makes the link STREAMING."""
+        self.scans += 1
+        self._session_scans += 1
+        self._last_scan_ns = self.clock.monotonic_ns()
+        if self.state is not LinkState.STREAMING:
+            self._set_state(LinkState.STREAMING, "scans arriving")
+        if self.on_scan is not None:
+            try:
+                self.on_scan(ReceivedScan(self.name, scan, recv_ns, recv_ns if sweep_ns is None else sweep_ns,
+                                          device_time_s))
+            except Exception:  # a consumer's bug must not take the sensor link down
+                log.exception("%s: on_scan consumer raised", self.name)
+
+    def device_error(self, reason: str, fatal: bool = False) -> None:
+        """A device error while streaming (an `sFA`, an LD-MRS error message): never swallowed.
+
+        Logged, counted, kept in `last_device_error`, and reported to `on_state` as an ERROR change with the
+        reason followed by the current state again ("streaming continues"): `state` itself stays. With
+        `fatal`, the connection is dropped instead and the link reconnects (state ERROR with the reason).
+        """
+        self.device_errors += 1
+        self.last_device_error = reason
+        log.warning("%s: device error: %s", self.name, reason)
+        if fatal:
+            self._drop = (LinkState.ERROR, reason)
+            self._abort()
+        else:
+            self._notify(StateChange(self.name, LinkState.ERROR, reason, self.clock.monotonic_ns()))
+            self._notify(StateChange(self.name, self.state, "streaming continues", self.clock.monotonic_ns()))
+
+    # ------------------------------------------------------------------------------------------- running
+    def start(self) -> asyncio.Task[None]:
+        """Run in the background on the current event loop."""
+        if self._task is None or self._task.done():
+            self._task = asyncio.get_running_loop().create_task(self.run(), name=f"sick-link-{self.name}")
+        return self._task
+
+    async def stop(self) -> None:
+        """Stop streaming, close the connection and end `run()`; the state becomes STOPPED."""
+        self._stopping = True
+        task = self._task
+        if task is not None and not task.done() and task is not asyncio.current_task():
+            task.cancel()  # the session sends its shutdown telegrams, then closes
+            with contextlib.suppress(asyncio.CancelledError):
+                await task
+        else:
+            self._abort()  # a run() awaited directly: its read sees the connection close
+        self._set_state(LinkState.STOPPED, "stopped")
+
+    async def run(self) -> None:
+        """Connect, configure and stream until `stop()`, reconnecting with capped exponential backoff."""
+        self._stopping = False
+        delay = self.backoff_initial_s
+        try:
+            while not self._stopping:
+                if await self._session():
+                    delay = self.backoff_initial_s  # a connection that streamed: start the backoff over
+                if self._stopping:
+                    break
+                await self.clock.sleep(delay)
+                delay = min(self.backoff_max_s, delay * 2)
+        finally:
+            self._abort()
+            if self.state is not LinkState.STOPPED:
+                self._set_state(LinkState.STOPPED, "stopped")
+
+    async def _session(self) -> bool:
+        """One connection from connect to loss. Returns True if it streamed scans."""
+        self._set_state(LinkState.CONNECTING, f"{self.host}:{self.port}")
+        try:
+            reader, writer = await race_clock(
+                self.clock, asyncio.open_connection(self.host, self.port), self.connect_timeout_s,
+                f"connect to {self.host}:{self.port}")
+        except (OSError, LinkTimeout) as exc:
+            self._set_state(LinkState.ERROR, f"connect to {self.host}:{self.port} failed: {_describe(exc)}")
+            return False
+        self._writer = writer
+        self._drop = None
+        self._session_scans = 0
+        conn = Connection(reader, writer, self.clock)
+        watchdog: asyncio.Task[None] | None = None
+        try:
+            self._set_state(LinkState.CONFIGURING, "start-up exchange")
+            self.reset()
+            await self.configure(conn)
+            self.connects += 1
+            self._last_scan_ns = self.clock.monotonic_ns()
+            watchdog = asyncio.get_running_loop().create_task(self._watchdog())
+            self.feed(b"", self.clock.monotonic_ns())  # bytes that arrived with the last reply
+            while data := await reader.read(READ_SIZE):
+                self.feed(data, self.clock.monotonic_ns())
+            if self._drop is not None:
+                self._set_state(*self._drop)
+            elif not self._stopping:
+                self._set_state(LinkState.ERROR, "the device closed the connection")
+        except asyncio.CancelledError:
+            if self._stopping:
+                with contextlib.suppress(Exception):
+                    await race_clock(self.clock, self.shutdown(conn), 0.5, "shutdown")
+            raise
+        except (SickProtocolError, OSError) as exc:
+            # DeviceError, LinkTimeout, LinkClosed, codec errors from the start-up exchange; socket errors.
+            self._set_state(*(self._drop or (LinkState.ERROR, _describe(exc))))
+        finally:
+            if watchdog is not None:
+                watchdog.cancel()
+            self._abort()
+        return self._session_scans > 0
+
+    async def _watchdog(self) -> None:
+        """Declare the link stale when no scan arrived for `silence_timeout_s` (catches half-open sockets)."""
+        limit_ns = seconds_to_ns(self.silence_timeout_s)
+        period = min(0.05, self.silence_timeout_s / 4)
+        while True:
+            await self.clock.sleep(period)
+            silent_ns = self.clock.monotonic_ns() - self._last_scan_ns
+            if silent_ns > limit_ns:
+                self._drop = (LinkState.STALE,
+                              f"no scan for {silent_ns / 1e9:.2f} s (limit {self.silence_timeout_s:g} s)")
+                self._abort()
+                return
+
+    def _abort(self) -> None:
+        writer, self._writer = self._writer, None
+        if writer is not None:
+            writer.transport.abort()
+
+    def _set_state(self, state: LinkState, reason: str) -> None:
+        if state is self.state and reason == self.reason:
+            return
+        self.state = state
+        self.reason = reason
+        level = logging.WARNING if state in (LinkState.ERROR, LinkState.STALE) else logging.INFO
+        log.log(level, "%s: %s (%s)", self.name, state.value, reason)
+        self._notify(StateChange(self.name, state, reason, self.clock.monotonic_ns()))
+
+    def _notify(self, change: StateChange) -> None:
+        if self.on_state is not None:
+            try:
+                self.on_state(change)
+            except Exception:
+                log.exception("%s: on_state consumer raised", self.name)
+
+
+def _describe(exc: BaseException) -> str:
+    if isinstance(exc, ConnectionRefusedError):
+        return "connection refused"
+    text = str(exc) or type(exc).__name__
+    return text

@@ -1,0 +1,241 @@
+"""asyncio client of a SICK LMS1xx (LMS151/LMS111) over CoLa-A or CoLa-B.
+
+The start-up exchange follows the real one in `lms111_colab_20210302.json` (as SICK's sick_scan_xd does it):
+
+1. `sMN SetAccessMode 03 F4724744` -> `sAN SetAccessMode 1` (log in as authorised client)
+2. `sRN LMPscancfg`; if `scan_frequency_hz` is set and differs: `sMN mLMPsetscancfg` (50 Hz at 0.5 deg or
+   25 Hz at 0.25 deg) -> `sAN mLMPsetscancfg 0 ...`
+3. `sWN LMPoutputRange 1 <res> -450000 2250000` (the whole 270 deg) -> `sWA`, read back with `sRN`
+4. `sWN LMDscandatacfg 01 00 <rssi> 0 0 00 00 0 0 0 1 +1` (DIST1, RSSI if asked, time block, every scan)
+   -> `sWA`, read back with `sRN`
+5. `sMN LMCstartmeas` -> `sAN LMCstartmeas 0`; `sMN Run` -> `sAN Run 1`
+6. `sRN STlms` until the status is 7 (measuring and ready)
+7. `sEN LMDscandata 1` -> `sEA LMDscandata 1`; then `sSN LMDscandata` every scan.
+
+Any `sFA <code>` reply fails the exchange with a DeviceError naming the step and the code (state ERROR, then
+reconnect). While streaming, scans go to `on_scan` as `ReceivedScan[LmsScan]` whose `sweep_ns` is the scan's
+device time (us since start-up, u32, unwrapped) mapped to the host monotonic clock by a
+`DeviceClockMapper`; other telegrams go to `on_message` (unknown ones as RawTelegram); `sFA` is reported as a
+device error; undecodable telegrams are logged and counted, never fatal.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections import deque
+from collections.abc import Callable
+from typing import Any
+
+from daemon.clock import Clock
+from drivers.sick import cola_telegrams as T
+from drivers.sick.cola import Framing, make_framer
+from drivers.sick.errors import DeviceError, SickProtocolError
+from drivers.sick.link import Connection, LinkTimeout, SensorLink
+from drivers.sick.lms_scan import LmsScan, warm_up
+from drivers.sick.timesync import DeviceClockMapper
+
+log = logging.getLogger(__name__)
+
+FULL_START = -450000
+FULL_STOP = 2250000
+_U32 = 1 << 32
+_RESOLUTION_FOR_FREQUENCY = {5000: 5000, 2500: 2500}
+
+
+class DeviceTimeUnwrapper:
+    """Unwraps the u32 microsecond counter (wraps every 71.6 min) into seconds since start-up."""
+
+    def __init__(self) -> None:
+        self._last: int | None = None
+        self._wraps = 0
+
+    def reset(self) -> None:
+        self._last = None
+        self._wraps = 0
+
+    def seconds(self, raw_us: int) -> float:
+        if self._last is not None and raw_us < self._last and self._last - raw_us > _U32 // 2:
+            self._wraps += 1
+        self._last = raw_us
+        return (self._wraps * _U32 + raw_us) / 1e6
+
+
+class LmsClient(SensorLink[LmsScan]):
+    """One LMS1xx: configure it, stream its scans, survive every kind of link failure."""
+
+    def __init__(self, host: str, port: int | None = None, *, framing: Framing = "cola-b", name: str = "lms",
+                 clock: Clock | None = None,
+                 on_scan: Callable[[Any], None] | None = None, on_state: Callable[[Any], None] | None = None,
+                 on_message: Callable[[T.Message], None] | None = None,
+                 min_range_m: float = 0.5, max_range_m: float = 50.0, scan_frequency_hz: float | None = None,
+                 rssi: bool = False, request_timeout_s: float = 1.0, ready_timeout_s: float = 30.0,
+                 ready_poll_s: float = 0.2, **link_options: Any) -> None:
+        if scan_frequency_hz is not None and round(scan_frequency_hz * 100) not in _RESOLUTION_FOR_FREQUENCY:
+            raise ValueError(f"scan frequency {scan_frequency_hz} Hz: an LMS1xx offers 25 or 50 Hz")
+        if framing not in ("cola-a", "cola-b"):
+            raise ValueError(f"framing {framing!r}: expected 'cola-a' or 'cola-b'")
+        super().__init__(host, port or (2111 if framing == "cola-a" else 2112), name=name, clock=clock,
+                         on_scan=on_scan, on_state=on_state, **link_options)
+        warm_up()  # compile the decoder now: a first scan that takes a second would look like a stale link
+        self.framing: Framing = framing
+        self.on_message = on_message
+        self.min_range_m = min_range_m
+        self.max_range_m = max_range_m
+        self.scan_frequency_hz = scan_frequency_hz
+        self.rssi = rssi
+        self.request_timeout_s = request_timeout_s
+        self.ready_timeout_s = ready_timeout_s
+        self.ready_poll_s = ready_poll_s
+        self.framer = make_framer(framing)
+        self.clock_mapper = DeviceClockMapper()
+        self._start_time = DeviceTimeUnwrapper()
+        self._tx_time = DeviceTimeUnwrapper()
+        self._pending: deque[tuple[T.Message, int]] = deque(maxlen=256)
+        self.decode_errors = 0
+        self._last_warning_ns = -(10**18)
+        self._suppressed = 0
+        self.scan_config: T.ScanConfig | None = None
+        self.output_range: T.OutputRange | None = None
+
+    @classmethod
+    def from_config(cls, name: str, sensor: Any, **kwargs: Any) -> "LmsClient":
+        """A client for a `daemon.config.schema.Sensor` of kind `lms1xx`."""
+        if sensor.kind != "lms1xx":
+            raise ValueError(f"sensor {name!r} is a {sensor.kind}, not an lms1xx")
+        return cls(sensor.host, sensor.effective_port, framing=sensor.effective_protocol, name=name,
+                   min_range_m=sensor.min_range_m, max_range_m=sensor.max_range_m,
+                   scan_frequency_hz=sensor.scan_frequency_hz, connect_timeout_s=sensor.connect_timeout_s,
+                   silence_timeout_s=sensor.silence_timeout_s, **kwargs)
+
+    # ------------------------------------------------------------------------------------- link hooks
+    def reset(self) -> None:
+        self.framer.reset()
+        self._pending.clear()
+        self.clock_mapper.reset()
+        self._start_time.reset()
+        self._tx_time.reset()
+
+    async def configure(self, conn: Connection) -> None:
+        reply = await self._request(conn, T.SetAccessMode(3, 0xF4724744), T.MethodReply, "log in")
+        if not reply.ok:
+            raise DeviceError("log in: the device refused access level 3 (sAN SetAccessMode 0)")
+        self.scan_config = await self._request(conn, T.ReadRequest("LMPscancfg"), T.ScanConfig, "read scan config")
+        frequency = self.scan_config.frequency
+        if self.scan_frequency_hz is not None and round(self.scan_frequency_hz * 100) != frequency:
+            frequency = round(self.scan_frequency_hz * 100)
+            resolution = _RESOLUTION_FOR_FREQUENCY.get(frequency)
+            if resolution is None:
+                raise DeviceError(f"scan frequency {self.scan_frequency_hz} Hz is not one an LMS1xx offers "
+                                  "(25 or 50 Hz)")
+            set_reply = await self._request(
+                conn, T.SetScanConfig(frequency, (T.Sector(resolution, FULL_START, FULL_STOP),)),
+                T.SetScanConfigReply, "set scan frequency")
+            if set_reply.status != 0:
+                raise DeviceError(f"set scan frequency {frequency / 100} Hz: refused, status {set_reply.status} "
+                                  f"({T.SCANCFG_STATUS.get(set_reply.status, 'unlisted')})")
+            self.scan_config = T.ScanConfig(set_reply.frequency, set_reply.sectors)
+        resolution = self.scan_config.sectors[0].resolution if self.scan_config.sectors else 5000
+        await self._request(conn, T.SetOutputRange((T.Sector(resolution, FULL_START, FULL_STOP),)),
+                            T.WriteReply, "set output range")
+        self.output_range = await self._request(conn, T.ReadRequest("LMPoutputRange"), T.OutputRange,
+                                                "read output range")
+        data_config = T.SetDataConfig(channel=1, remission=1 if self.rssi else 0, time=1, output_interval=1)
+        await self._request(conn, data_config, T.WriteReply, "set scan data config")
+        await self._request(conn, T.ReadRequest("LMDscandatacfg"), T.DataConfig, "read scan data config")
+        start = await self._request(conn, T.MethodCall("LMCstartmeas"), T.MethodReply, "start measurement")
+        if not start.ok:
+            raise DeviceError(f"start measurement: sAN LMCstartmeas {start.status}")
+        run = await self._request(conn, T.MethodCall("Run"), T.MethodReply, "run")
+        if not run.ok:
+            raise DeviceError(f"run: sAN Run {run.status}")
+        await self._wait_ready(conn)
+        sub = await self._request(conn, T.EventRequest("LMDscandata", 1), T.EventReply, "subscribe to scans")
+        if not sub.enabled:
+            raise DeviceError("subscribe to scans: sEA LMDscandata 0")
+        log.info("%s: configured: %.0f Hz, %.4f deg, output %s", self.name, self.scan_config.frequency / 100,
+                 resolution / 10000, self.output_range.sectors if self.output_range else "?")
+
+    def feed(self, data: bytes, recv_ns: int) -> None:
+        if data:
+            self._pump(data, recv_ns)
+        while self._pending:
+            message, stamp = self._pending.popleft()
+            self._handle(message, stamp)
+
+    async def shutdown(self, conn: Connection) -> None:
+        await conn.send(T.encode_telegram(T.EventRequest("LMDscandata", 0), self.framing))
+
+    # ---------------------------------------------------------------------------------------- details
+    def _pump(self, data: bytes, recv_ns: int) -> None:
+        """Feed bytes to the framer and queue every decoded message (bad telegrams are logged, skipped)."""
+        self.framer.feed(data)
+        while True:
+            try:
+                frame = self.framer.next_frame()
+                if frame is None:
+                    return
+                message = T.decode_telegram(frame.payload, self.framing, min_range_m=self.min_range_m,
+                                            max_range_m=self.max_range_m)
+            except SickProtocolError as exc:
+                self.decode_errors += 1
+                self._warn_bad_telegram(exc)
+                continue
+            self._pending.append((message, recv_ns))
+
+    def _warn_bad_telegram(self, exc: SickProtocolError) -> None:
+        """Log bad telegrams at most once a second (a junk flood must not flood the log), with the count."""
+        now = self.clock.monotonic_ns()
+        if now - self._last_warning_ns >= 1_000_000_000:
+            extra = f" ({self._suppressed} more since the last report)" if self._suppressed else ""
+            log.warning("%s: skipped a bad telegram: %s%s", self.name, exc, extra)
+            self._last_warning_ns = now
+            self._suppressed = 0
+        else:
+            self._suppressed += 1
+
+    def _handle(self, message: T.Message, recv_ns: int) -> None:
+        if isinstance(message, LmsScan):
+            header = message.telegram.header
+            start_s = self._start_time.seconds(header.time_since_startup_us)
+            tx_s = self._tx_time.seconds(header.time_of_transmission_us)
+            # The transmission time is closest to the arrival: fit on it, then map the sweep's own time.
+            self.clock_mapper.observe(tx_s, recv_ns)
+            self.deliver(message, recv_ns, self.clock_mapper.to_host_ns(start_s), start_s)
+        elif isinstance(message, T.ErrorReply):
+            self.device_error(f"sFA {message.code:X}: {message.description}")
+        elif self.on_message is not None:
+            self.on_message(message)
+
+    async def _request(self, conn: Connection, request: T.Telegram, expected: type[Any], step: str) -> Any:
+        """Send `request`, return the first reply of type `expected` with the same name; sFA -> DeviceError."""
+        await conn.send(T.encode_telegram(request, self.framing))
+        name = request.telegram_name
+        deadline = self.clock.monotonic_ns() + int(self.request_timeout_s * 1e9)
+        while True:
+            while self._pending:
+                message, _ = self._pending.popleft()
+                if isinstance(message, T.ErrorReply):
+                    raise DeviceError(f"{step} ({request.command} {name}): sFA {message.code:X}, "
+                                      f"{message.description}")
+                if isinstance(message, expected) and getattr(message, "telegram_name", name) == name:
+                    return message
+                if isinstance(message, T.RawTelegram) and self.on_message is not None:
+                    self.on_message(message)  # unsolicited telegrams are passed on even during start-up
+                else:
+                    log.debug("%s: ignoring %s during start-up", self.name, type(message).__name__)
+            remaining = (deadline - self.clock.monotonic_ns()) / 1e9
+            if remaining <= 0:
+                raise LinkTimeout(f"{step} ({request.command} {name}): no reply within {self.request_timeout_s:g} s")
+            data, recv_ns = await conn.receive(remaining, f"{step} ({request.command} {name})")
+            self._pump(data, recv_ns)
+
+    async def _wait_ready(self, conn: Connection) -> None:
+        deadline = self.clock.monotonic_ns() + int(self.ready_timeout_s * 1e9)
+        while True:
+            state = await self._request(conn, T.ReadRequest("STlms"), T.LmsState, "read device state")
+            if state.ready:
+                return
+            if self.clock.monotonic_ns() > deadline:
+                raise DeviceError(f"device not ready after {self.ready_timeout_s:g} s: STlms status "
+                                  f"{state.status} ({T.LMS_STATES.get(state.status, 'unlisted')})")
+            await self.clock.sleep(self.ready_poll_s)

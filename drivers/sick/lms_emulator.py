@@ -1,0 +1,336 @@
+"""An LMS1xx (LMS151/LMS111) emulator: answers the start-up exchange as the real device does, then streams.
+
+    emu = LmsEmulator(SyntheticScans(), framing="cola-b")      # or CaptureScans.from_file(...)
+    port = await emu.start()                                   # 127.0.0.1, a free port
+
+The replies follow the LMS111 capture (`lms111_colab_20210302.json`): firmware `V1.80.2`, location
+`not defined`, output range -44.9997 .. 224.9997 deg at 0.5 deg, `sAN SetAccessMode 1`, `sAN LMCstartmeas 0`,
+`sAN Run 1`, `sEA LMDscandata 1`. Writes and configuration methods need the login (`SetAccessMode 3
+F4724744`), as on the device; otherwise `sFA` comes back. After `LMCstartmeas` the device reports `STlms` 7
+(ready) once `warmup_s` has passed. Streamed scans carry the emulator's own device time (us since its start,
+u32), counters, and the time block when `LMDscandatacfg` asks for it.
+
+Besides the faults of `DeviceEmulator`, `fail_requests["LMCstartmeas"] = 2` makes the device answer that
+request with `sFA 2`; `requests` lists every (command, name) received.
+"""
+
+from __future__ import annotations
+
+import datetime
+import itertools
+import logging
+from collections.abc import Iterable, Iterator
+from pathlib import Path
+
+import numpy as np
+
+from daemon.clock import Clock
+from drivers.sick import cola_telegrams as T
+from drivers.sick.cola import Framing, make_framer
+from drivers.sick.emulator import DeviceEmulator, ScanSource, Session
+from drivers.sick.errors import SickProtocolError
+from drivers.sick.lms_scan import Channel, LmsScan, ScanTelegram, ScanTime, make_scan_telegram
+
+log = logging.getLogger(__name__)
+
+PASSWORDS = {3: 0xF4724744, 4: 0x81BE23AA}
+"""Access levels the emulator accepts: 3 authorised client, 4 service (the devices' documented hashes)."""
+
+SCAN_CONFIGS = {5000: 5000, 2500: 2500}
+"""Scan frequency (1/100 Hz) -> the angular resolution (1/10000 deg) an LMS1xx supports at it."""
+
+
+# ------------------------------------------------------------------------------------------- sources
+class SyntheticScans:
+    """Endless synthetic scans: a rectangular room with a round pillar, a few no-echo and close beams.
+
+    Deterministic (seeded), so tests can predict them; `count` limits the number of scans (None = endless).
+    """
+
+    def __init__(self, *, values: int = 541, step: int = 5000, start_angle: int = -450000,
+                 count: int | None = None, seed: int = 0) -> None:
+        self.values = values
+        self.step = step
+        self.start_angle = start_angle
+        self.count = count
+        self._produced = 0
+        self._rng = np.random.default_rng(seed)
+        device_deg = (start_angle + step * np.arange(values)) / 10_000.0
+        angles = np.radians(device_deg - 90.0)
+        # A 12 m x 8 m room, sensor 3 m from the back wall, centred: distance to the walls along each beam.
+        c, s = np.cos(angles), np.sin(angles)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            tx = np.where(c > 0, 9.0 / c, np.where(c < 0, -3.0 / c, np.inf))
+            ty = np.where(s > 0, 4.0 / s, np.where(s < 0, -4.0 / s, np.inf))
+        base = np.minimum(tx, ty)
+        # A pillar of radius 0.3 m at (4, 1.5).
+        px, py, pr = 4.0, 1.5, 0.3
+        b = px * c + py * s
+        disc = b * b - (px * px + py * py - pr * pr)
+        hit = (disc >= 0) & (b > 0)
+        pillar = np.where(hit, b - np.sqrt(np.where(disc > 0, disc, 0.0)), np.inf)
+        self._base = np.minimum(base, pillar)
+        self._base[self._base > 49.0] = 0.0  # beyond the range: no echo
+        self._base[values // 3] = 0.0  # a black object: no echo
+        self._base[values // 2 + 5] = 0.2  # dirt on the window: below the minimum range
+
+    def next_scan(self) -> ScanTelegram | None:
+        if self.count is not None and self._produced >= self.count:
+            return None
+        self._produced += 1
+        noise = self._rng.normal(0.0, 0.01, self.values)
+        ranges = np.where(self._base > 0.3, self._base + noise, self._base)
+        return make_scan_telegram(ranges, start_angle=self.start_angle, step=self.step,
+                                  scan_counter=self._produced)
+
+
+class CaptureScans:
+    """Scans replayed from a list of telegrams (e.g. the scans of a capture), looping by default."""
+
+    def __init__(self, telegrams: Iterable[ScanTelegram], loop: bool = True) -> None:
+        self._telegrams = list(telegrams)
+        if not self._telegrams:
+            raise ValueError("a capture source needs at least one scan")
+        self._iter: Iterator[ScanTelegram] = (itertools.cycle(self._telegrams) if loop
+                                              else iter(self._telegrams))
+
+    @classmethod
+    def from_wireshark_json(cls, path: str | Path, loop: bool = True) -> "CaptureScans":
+        """The LMDscandata telegrams of a Wireshark-like JSON export (CoLa-B or CoLa-A payloads)."""
+        from drivers.sick.capture import read_capture_chunks
+
+        chunks = [chunk for _, chunk in read_capture_chunks(Path(path), "wireshark-json")]
+        framing: Framing = "cola-b" if any(c.startswith(b"\x02\x02\x02\x02") for c in chunks) else "cola-a"
+        framer = make_framer(framing)
+        scans = []
+        for chunk in chunks:
+            framer.feed(chunk)
+            while True:
+                try:
+                    frame = framer.next_frame()
+                except SickProtocolError:
+                    continue
+                if frame is None:
+                    break
+                try:
+                    message = T.decode_telegram(frame.payload, framing)
+                except SickProtocolError:
+                    continue
+                if isinstance(message, LmsScan):
+                    scans.append(message.telegram)
+        return cls(scans, loop)
+
+    def next_scan(self) -> ScanTelegram | None:
+        return next(self._iter, None)
+
+
+# ------------------------------------------------------------------------------------------- session
+class LmsSession(Session):
+    """One client's view of the device: login, configuration, measurement state, subscription."""
+
+    def __init__(self, emulator: "LmsEmulator") -> None:
+        self.emu = emulator
+        self.framing: Framing = emulator.framing
+        self.framer = make_framer(self.framing)
+        self.level = 0
+        self.streaming = False
+        self.data_config = T.SetDataConfig(time=1)
+        self.protocol_errors = 0
+
+    def _reply(self, message: T.Message | ScanTelegram) -> bytes:
+        return T.encode_telegram(message, self.framing)
+
+    def receive(self, data: bytes) -> list[bytes]:
+        self.framer.feed(data)
+        replies: list[bytes] = []
+        while True:
+            try:
+                frame = self.framer.next_frame()
+            except SickProtocolError as exc:
+                self.protocol_errors += 1
+                log.debug("emulator: bad framing from the client: %s", exc)
+                continue
+            if frame is None:
+                return replies
+            try:
+                message = T.decode_telegram(frame.payload, self.framing)
+            except SickProtocolError as exc:
+                self.protocol_errors += 1
+                log.debug("emulator: undecodable request %r: %s", frame.payload[:40], exc)
+                replies.append(self._reply(T.ErrorReply(code=5)))
+                continue
+            reply = self.answer(message)
+            if reply is not None:
+                replies.append(reply)
+
+    def answer(self, m: T.Message) -> bytes | None:
+        emu = self.emu
+        name = m.telegram_name if isinstance(m, T.Telegram) else "LMDscandata"
+        emu.requests.append((m.command if isinstance(m, T.Telegram) else "sSN", name))
+        if name in emu.fail_requests:
+            return self._reply(T.ErrorReply(code=emu.fail_requests[name]))
+        if isinstance(m, T.SetAccessMode):
+            ok = PASSWORDS.get(m.level) == m.password_hash
+            self.level = m.level if ok else 0
+            return self._reply(T.MethodReply("SetAccessMode", 1 if ok else 0))
+        if isinstance(m, T.ReadRequest):
+            return self._read(m.name)
+        if isinstance(m, T.MethodCall):
+            if m.name == "Run":
+                self.level = 0
+                return self._reply(T.MethodReply("Run", 1))
+            if self.level < 3:
+                return self._reply(T.ErrorReply(code=1))
+            if m.name == "LMCstartmeas":
+                emu.start_measurement()
+            else:
+                emu.measuring_since_ns = None
+            return self._reply(T.MethodReply(m.name, 0))
+        if isinstance(m, T.SetScanConfig):
+            if self.level < 3:
+                return self._reply(T.ErrorReply(code=1))
+            sector = m.sectors[0] if m.sectors else None
+            if SCAN_CONFIGS.get(m.frequency) is None:
+                status = 1
+            elif sector is None or SCAN_CONFIGS[m.frequency] != sector.resolution:
+                status = 2
+            else:
+                status = 0
+                emu.scan_config = T.ScanConfig(m.frequency, (T.Sector(sector.resolution, -450000, 2250000),))
+                emu.output_range = T.OutputRange((T.Sector(sector.resolution, -450000, 2250000),))
+            cfg = emu.scan_config
+            return self._reply(T.SetScanConfigReply(status, cfg.frequency, cfg.sectors))
+        if isinstance(m, (T.SetOutputRange, T.SetDataConfig, T.SetHostCola)):
+            if self.level < 3:
+                return self._reply(T.ErrorReply(code=10))
+            if isinstance(m, T.SetOutputRange):
+                emu.output_range = T.OutputRange(m.sectors)
+            elif isinstance(m, T.SetDataConfig):
+                self.data_config = m
+            return self._reply(T.WriteReply(m.NAME or ""))
+        if isinstance(m, T.EventRequest):
+            if m.name == "LMDscandata":
+                self.streaming = bool(m.enable)
+            elif m.name not in ("LFErec", "LIDoutputstate", "LIDinputstate"):
+                return self._reply(T.ErrorReply(code=15))
+            return self._reply(T.EventReply(m.name, m.enable))
+        return self._reply(T.ErrorReply(code=12 if isinstance(m, T.RawTelegram) else 2))
+
+    def _read(self, name: str) -> bytes:
+        emu = self.emu
+        replies: dict[str, T.Message] = {
+            "LMPscancfg": emu.scan_config,
+            "LMPoutputRange": emu.output_range,
+            "LMDscandatacfg": T.DataConfig(**{f: getattr(self.data_config, f) for f, _ in T._DATACFG_FIELDS}),
+            "STlms": T.LmsState(7 if emu.ready else (6 if emu.measuring_since_ns is not None else 3), 0,
+                                "00:00:00", "01.01.1970", b""),
+            "FirmwareVersion": T.StringVariable("FirmwareVersion", "V1.80.2  "),
+            "LocationName": T.StringVariable("LocationName", "not defined"),
+            "DeviceIdent": T.StringVariable("DeviceIdent", "LMS1xx emulator"),
+            "SCdevicestate": T.UIntVariable("SCdevicestate", 1 if emu.ready else 0),
+            "ODoprh": T.UIntVariable("ODoprh", 0x456),
+            "ODpwrc": T.UIntVariable("ODpwrc", 0x3F),
+        }
+        if name == "LMDscandata":
+            telegram = emu.next_telegram(self.data_config, emu.clock.monotonic_ns(), command="sRA")
+            return self._reply(telegram) if telegram is not None else self._reply(T.ErrorReply(code=4))
+        reply = replies.get(name)
+        return self._reply(reply) if reply is not None else self._reply(T.ErrorReply(code=3))
+
+    def next_stream_telegram(self) -> bytes | None:
+        if not self.emu.ready:
+            return None
+        telegram = self.emu.next_telegram(self.data_config, self.due_ns or self.emu.clock.monotonic_ns())
+        return self._reply(telegram) if telegram is not None else None
+
+
+# ------------------------------------------------------------------------------------------ emulator
+class LmsEmulator(DeviceEmulator):
+    """An LMS151/LMS111 on a TCP port (CoLa-A or CoLa-B), scans from `source`."""
+
+    name = "lms-emulator"
+
+    def __init__(self, source: ScanSource[ScanTelegram] | None = None, *, framing: Framing = "cola-b",
+                 host: str = "127.0.0.1", port: int = 0, clock: Clock | None = None,
+                 warmup_s: float = 0.05, serial_number: int = 18090362) -> None:
+        super().__init__(host, port, clock=clock)
+        self.source: ScanSource[ScanTelegram] = source if source is not None else SyntheticScans()
+        self.framing = framing
+        self.warmup_s = warmup_s
+        self.serial_number = serial_number
+        self.scan_config = T.ScanConfig(5000, (T.Sector(5000, -450000, 2250000),))
+        self.output_range = T.OutputRange((T.Sector(5000, -449997, 2249997),))
+        self.measuring_since_ns: int | None = None
+        self.requests: list[tuple[str, str]] = []
+        """(command, name) of every request received, in order (for tests and debugging)."""
+        self.fail_requests: dict[str, int] = {}
+        """Fault injection: requests with these names are answered `sFA <code>`."""
+        self._boot_ns = self.clock.monotonic_ns()
+        self._telegram_counter = 0
+        self._scan_counter = 0
+
+    @property
+    def period_s(self) -> float:  # type: ignore[override]
+        return 100.0 / self.scan_config.frequency
+
+    def new_session(self) -> LmsSession:
+        return LmsSession(self)
+
+    def start_measurement(self) -> None:
+        if self.measuring_since_ns is None:
+            self.measuring_since_ns = self.clock.monotonic_ns()
+
+    @property
+    def ready(self) -> bool:
+        since = self.measuring_since_ns
+        return since is not None and (self.clock.monotonic_ns() - since) >= self.warmup_s * 1e9
+
+    def device_time_us(self, at_ns: int | None = None) -> int:
+        """Microseconds since the emulated power-on at `at_ns` (default now), as the u32 the device sends."""
+        at = self.clock.monotonic_ns() if at_ns is None else at_ns
+        return ((at - self._boot_ns) // 1000) & 0xFFFFFFFF
+
+    def next_telegram(self, config: T.SetDataConfig, due_ns: int, command: str = "sSN") -> ScanTelegram | None:
+        """The source's next scan, restamped with this device's serial, counters and clock at `due_ns`."""
+        scan = self.source.next_scan()
+        if scan is None:
+            return None
+        self._telegram_counter = (self._telegram_counter + 1) & 0xFFFF
+        self._scan_counter = (self._scan_counter + 1) & 0xFFFF
+        now_us = self.device_time_us(due_ns)
+        sweep_us = (now_us - round(1e6 * self.period_s * 0.75)) & 0xFFFFFFFF  # the sweep began earlier
+        header = scan.header._replace(serial_number=self.serial_number, telegram_counter=self._telegram_counter,
+                                      scan_counter=self._scan_counter, time_since_startup_us=sweep_us,
+                                      time_of_transmission_us=now_us,
+                                      scan_frequency=self.scan_config.frequency)
+        stamp = None
+        if config.time:
+            wall = datetime.datetime.fromtimestamp(self.clock.wall_ns() / 1e9, tz=datetime.UTC)
+            stamp = ScanTime(wall.year, wall.month, wall.day, wall.hour, wall.minute, wall.second,
+                             wall.microsecond)
+        return _apply_remission(scan._replace(header=header, time=stamp, command=command), config)
+
+
+def _apply_remission(scan: ScanTelegram, config: T.SetDataConfig) -> ScanTelegram:
+    """Honour `LMDscandatacfg`'s remission setting: RSSI1 only when asked, 8- or 16-bit as configured."""
+    others16 = tuple(c for c in scan.channels16 if not c.name.startswith("RSSI"))
+    others8 = tuple(c for c in scan.channels8 if not c.name.startswith("RSSI"))
+    if not config.remission:
+        return scan._replace(channels16=others16, channels8=others8)
+    existing = scan.channel("RSSI1")
+    dist = scan.channel("DIST1")
+    if existing is not None:
+        values = existing.values
+    elif dist is not None:  # the source has no remission: a plausible one, strong near, weak far, 0 = no echo
+        values = np.where(dist.values > 0, np.clip(250 - dist.values // 200, 20, 250), 0)
+    else:
+        return scan._replace(channels16=others16, channels8=others8)
+    like = existing or dist
+    assert like is not None
+    if config.resolution:  # 16-bit remission
+        rssi = Channel("RSSI1", 1.0, 0.0, like.start_angle, like.step, np.asarray(values).astype(np.uint16))
+        return scan._replace(channels16=(*others16, rssi), channels8=others8)
+    rssi = Channel("RSSI1", 1.0, 0.0, like.start_angle, like.step,
+                   np.clip(np.asarray(values), 0, 255).astype(np.uint8))
+    return scan._replace(channels16=others16, channels8=(*others8, rssi))
+

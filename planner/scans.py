@@ -1,0 +1,119 @@
+"""The planner's input types: lidar scans as plain numpy arrays, independent of any driver.
+
+The drivers (SICK LMS1xx, LD-MRS) convert their telegrams into these; the planner never imports a driver.
+Both types are frozen dataclasses that check shapes and dtypes once, at construction, and then hold their
+arrays read-only, so a scan can be handed between tasks and kept in a history without copies.
+
+Frames and units (docs/conventions.md): every value is in the SENSOR's own frame (x ahead of the sensor,
+y left, z up), metres and radians, angles counter-clockwise positive with 0 straight ahead of the sensor.
+`stamp_ns` is the host's monotonic clock (`daemon.clock.Clock.monotonic_ns`) at the moment the sweep was
+measured (the driver's best estimate; the receive time when it has nothing better).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Union
+
+import numpy as np
+import numpy.typing as npt
+
+from daemon.errors import Atlascar2Error
+
+# LD-MRS point flags (byte 1 of a point record). Other bits occur on the wire and carry no meaning here.
+FLAG_TRANSPARENT = 0x01
+FLAG_CLUTTER = 0x02
+FLAG_GROUND = 0x04
+FLAG_DIRT = 0x08
+FLAG_BITS: dict[str, int] = {"transparent": FLAG_TRANSPARENT, "clutter": FLAG_CLUTTER,
+                             "ground": FLAG_GROUND, "dirt": FLAG_DIRT}
+
+
+class ScanError(Atlascar2Error):
+    """A scan whose arrays do not fit together (wrong shape, length or dtype)."""
+
+
+def _frozen(array: npt.ArrayLike, dtype: type, name: str, sensor: str) -> np.ndarray:
+    try:
+        result = np.ascontiguousarray(array, dtype=dtype)
+    except (TypeError, ValueError) as exc:
+        raise ScanError(f"{sensor}: {name} cannot be read as {np.dtype(dtype).name}: {exc}") from None
+    if result is array:  # never freeze the caller's own buffer behind their back
+        result = result.copy()
+    result.flags.writeable = False
+    return result
+
+
+@dataclass(frozen=True, eq=False)
+class PolarScan:
+    """One sweep of a planar scanner (LMS151): a range per beam.
+
+    `ranges_m[i]` was measured along `angles_rad[i]`. `valid[i]` is the driver's verdict (False for a no-echo
+    beam, a range below the device's minimum or above its maximum, a second-echo gap, ...). A range of 0 or a
+    non-finite range is a no-echo beam whatever `valid` says. The fusion applies the sensor's configured
+    `min_range_m` / `max_range_m` again, so a driver that marks nothing invalid is still safe.
+    """
+
+    sensor: str
+    ranges_m: np.ndarray
+    angles_rad: np.ndarray
+    valid: np.ndarray
+    stamp_ns: int
+
+    def __post_init__(self) -> None:
+        ranges = _frozen(self.ranges_m, np.float64, "ranges_m", self.sensor)
+        angles = _frozen(self.angles_rad, np.float64, "angles_rad", self.sensor)
+        valid = _frozen(self.valid, np.bool_, "valid", self.sensor)
+        if ranges.ndim != 1 or angles.shape != ranges.shape or valid.shape != ranges.shape:
+            raise ScanError(f"{self.sensor}: ranges_m {ranges.shape}, angles_rad {angles.shape} and valid "
+                            f"{valid.shape} must be 1-D of one length")
+        object.__setattr__(self, "ranges_m", ranges)
+        object.__setattr__(self, "angles_rad", angles)
+        object.__setattr__(self, "valid", valid)
+        object.__setattr__(self, "stamp_ns", int(self.stamp_ns))
+
+    def __len__(self) -> int:
+        return int(self.ranges_m.shape[0])
+
+
+@dataclass(frozen=True, eq=False)
+class PointScan:
+    """One sweep of a multi-layer scanner (LD-MRS): 3D points in the sensor frame.
+
+    `xyz_m` is (N, 3). `flags` holds the LD-MRS point flags (`FLAG_*`; unknown bits are ignored).
+    `valid[i]` False marks a point the driver could not use; a point at the sensor's origin (distance 0)
+    is a no-echo point whatever `valid` says. `layer` (optional, 0 = lowest) is kept for diagnostics.
+    """
+
+    sensor: str
+    xyz_m: np.ndarray
+    flags: np.ndarray
+    valid: np.ndarray
+    stamp_ns: int
+    layer: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        xyz = _frozen(self.xyz_m, np.float64, "xyz_m", self.sensor)
+        if xyz.ndim != 2 or xyz.shape[1] != 3:
+            raise ScanError(f"{self.sensor}: xyz_m must be (N, 3), got {xyz.shape}")
+        count = xyz.shape[0]
+        flags = _frozen(self.flags, np.uint8, "flags", self.sensor)
+        valid = _frozen(self.valid, np.bool_, "valid", self.sensor)
+        if flags.shape != (count,) or valid.shape != (count,):
+            raise ScanError(f"{self.sensor}: flags {flags.shape} and valid {valid.shape} must be ({count},)")
+        object.__setattr__(self, "xyz_m", xyz)
+        object.__setattr__(self, "flags", flags)
+        object.__setattr__(self, "valid", valid)
+        object.__setattr__(self, "stamp_ns", int(self.stamp_ns))
+        if self.layer is not None:
+            layer = _frozen(self.layer, np.uint8, "layer", self.sensor)
+            if layer.shape != (count,):
+                raise ScanError(f"{self.sensor}: layer {layer.shape} must be ({count},)")
+            object.__setattr__(self, "layer", layer)
+
+    def __len__(self) -> int:
+        return int(self.xyz_m.shape[0])
+
+
+Scan = Union[PolarScan, PointScan]
+"""Either kind of scan; the fusion treats each by its type, whatever the sensor's configured kind."""

@@ -1,0 +1,146 @@
+"""The broadcast decoder's checks (length, CRC, rolling counter) and the vehicle state built from it."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from daemon.clock import seconds_to_ns
+from daemon.config.schema import Freshness, Vehicle
+from drivers.obd2 import dbc
+from drivers.obd2.broadcast import BroadcastDecoder, BroadcastEncoder
+from drivers.obd2.errors import BroadcastFrameError, CrcError
+from drivers.obd2.state import GEAR_RAW, Gear, Source, VehicleStateTracker
+
+DB = dbc.load_dbc()
+ENC = BroadcastEncoder(DB)
+MS = 1_000_000
+
+
+def steering(deg: float, counter: int) -> bytes:
+    return ENC.encode(0x236, {dbc.STEERING_ANGLE: deg}, counter=counter)
+
+
+def test_a_clean_counter_sequence_reports_nothing() -> None:
+    decoder = BroadcastDecoder(DB)
+    for i in range(40):  # wraps 15 -> 0 twice
+        decoder.feed(0x236, steering(1.0, i % 16), i * 10 * MS)
+    assert decoder.health.total_errors == 0 and decoder.health.frames[0x236] == 40
+
+
+def test_repeated_and_skipped_counters_are_counted() -> None:
+    decoder = BroadcastDecoder(DB)
+    for counter in (3, 4, 4, 5, 9, 10, 10, 10, 11):
+        decoder.feed(0x236, steering(1.0, counter), 0)
+    assert decoder.health.counter_repeated == 3
+    assert decoder.health.counter_skipped == 1 and decoder.health.counters_skipped_total == 3
+    assert decoder.health.crc_errors == 0
+
+
+def test_a_bad_crc_is_counted_and_its_values_are_not_used() -> None:
+    decoder = BroadcastDecoder(DB)
+    tracker = VehicleStateTracker(Vehicle(), Freshness())
+    tracker.on_broadcast(decoder.feed(0x236, steering(10.0, 0), 0))  # type: ignore[arg-type]
+    bad = bytearray(steering(-300.0, 1))
+    bad[7] ^= 0x01
+    with pytest.raises(CrcError, match="CRC"):
+        decoder.feed(0x236, bytes(bad), 5 * MS)
+    assert decoder.health.crc_errors == 1 and decoder.health.frames[0x236] == 1
+    state = tracker.snapshot(6 * MS)
+    assert state.steering_wheel_angle.value == pytest.approx(math.radians(10.0))
+    # the next good frame continues the counter as if the bad frame never counted
+    decoder.feed(0x236, steering(-300.0, 1), 10 * MS)
+    assert decoder.health.counter_skipped == 0
+
+
+@pytest.mark.parametrize(("frame_id", "length"), [(0x418, 8), (0x418, 6), (0x210, 8), (0x236, 7), (0x215, 0)])
+def test_wrong_lengths_are_refused_with_the_reason(frame_id: int, length: int) -> None:
+    decoder = BroadcastDecoder(DB)
+    with pytest.raises(BroadcastFrameError, match=f"has {length} bytes"):
+        decoder.feed(frame_id, bytes(length), 0)
+    assert decoder.health.length_errors[frame_id] == 1
+    # and the decoder keeps working
+    assert decoder.feed(0x418, bytes([GEAR_RAW[Gear.D]]) + bytes(6), 0) is not None
+
+
+def test_ids_outside_the_dbc_are_ignored() -> None:
+    assert BroadcastDecoder(DB).feed(0x123, bytes(8), 0) is None
+
+
+@settings(max_examples=300, deadline=None)
+@given(frame_id=st.sampled_from([0x200, 0x208, 0x210, 0x215, 0x236, 0x412, 0x418, 0x7E8, 0x000, 0x7FF]),
+       data=st.binary(max_size=8))
+def test_garbage_gives_a_typed_error_or_a_sample(frame_id: int, data: bytes) -> None:
+    decoder = BroadcastDecoder(DB)
+    tracker = VehicleStateTracker(Vehicle(), Freshness())
+    try:
+        sample = decoder.feed(frame_id, data, 0)
+    except BroadcastFrameError:
+        return
+    if sample is not None:
+        tracker.on_broadcast(sample)
+        tracker.snapshot(0)
+
+
+# ------------------------------------------------------------------------------------------- vehicle state
+def tracker(**vehicle: float) -> VehicleStateTracker:
+    return VehicleStateTracker(Vehicle.model_validate(vehicle), Freshness(speed_s=0.25, steering_s=0.1, gear_s=0.5))
+
+
+def feed(t: VehicleStateTracker, frame_id: int, signals: dict[str, float], at_ms: float, counter: int = 0) -> None:
+    sample = BroadcastDecoder(DB).feed(frame_id, ENC.encode(frame_id, signals, counter=counter), int(at_ms * MS))
+    assert sample is not None
+    t.on_broadcast(sample)
+
+
+def test_speed_prefers_fine_broadcast_then_obd_then_coarse() -> None:
+    t = tracker()
+    feed(t, 0x215, {dbc.SPEED_FINE: 36.0}, 0)
+    t.on_obd_speed(20.0 / 3.6, 0)
+    feed(t, 0x412, {dbc.SPEED_COARSE: 10}, 0)
+    state = t.snapshot(100 * MS)
+    assert (state.speed.value, state.speed.source) == (pytest.approx(10.0), Source.BROADCAST)
+    assert state.speed.age_s == pytest.approx(0.1)
+    t.on_obd_speed(20.0 / 3.6, 200 * MS)
+    feed(t, 0x412, {dbc.SPEED_COARSE: 10}, 300 * MS)
+    state = t.snapshot(300 * MS)  # fine speed is 0.3 s old: OBD next
+    assert (state.speed.value, state.speed.source) == (pytest.approx(20 / 3.6), Source.OBD)
+    state = t.snapshot(500 * MS)  # OBD 0.3 s old: the coarse broadcast is left
+    assert (state.speed.value, state.speed.source) == (pytest.approx(10 / 3.6), Source.BROADCAST_COARSE)
+
+
+def test_no_fresh_speed_gives_none_and_every_reason() -> None:
+    t = tracker()
+    feed(t, 0x215, {dbc.SPEED_FINE: 36.0}, 0)
+    state = t.snapshot(seconds_to_ns(1.0))
+    assert state.speed.value is None and state.speed.source is None
+    assert "0x215): 1.000 s old (limit 0.25 s)" in state.speed.reason  # type: ignore[operator]
+    assert "PID 0x0D" in state.speed.reason and "never received" in state.speed.reason  # type: ignore[operator]
+    assert state.raw.speed_fine_kmh == 36.0  # the raw value stays visible for can-dump
+
+
+def test_road_wheel_angle_uses_ratio_and_offset() -> None:
+    t = tracker(steering_ratio=16.0, steering_wheel_offset_deg=8.5)
+    feed(t, 0x236, {dbc.STEERING_ANGLE: 8.5 + 160.0}, 0)
+    state = t.snapshot(5 * MS)
+    assert state.steering_wheel_angle.value == pytest.approx(math.radians(168.5))
+    assert state.road_wheel_angle.value == pytest.approx(math.radians(10.0))
+    feed(t, 0x236, {dbc.STEERING_ANGLE: 8.5 - 320.0}, 10, counter=1)  # right turn: negative
+    assert t.snapshot(10 * MS).road_wheel_angle.value == pytest.approx(math.radians(-20.0))
+    stale = t.snapshot(200 * MS)
+    assert stale.steering_wheel_angle.value is None and stale.road_wheel_angle.value is None
+    assert "0x236" in stale.road_wheel_angle.reason  # type: ignore[operator]
+
+
+def test_gear_invalid_and_unknown_codes_are_not_a_gear() -> None:
+    t = tracker()
+    feed(t, 0x418, {dbc.GEAR: 0xFF}, 0)
+    assert t.snapshot(0).gear.value is None and "key off" in t.snapshot(0).gear.reason  # type: ignore[operator]
+    feed(t, 0x418, {dbc.GEAR: 0x11}, 0)
+    assert "unknown gear code 0x11" in t.snapshot(0).gear.reason  # type: ignore[operator]
+    feed(t, 0x418, {dbc.GEAR: GEAR_RAW[Gear.R]}, 0)
+    assert t.snapshot(100 * MS).gear.value is Gear.R
+    assert t.snapshot(600 * MS).gear.value is None

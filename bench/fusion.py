@@ -6,8 +6,9 @@ per cent no-echo beams, LD-MRS ground points), 32 different scan sets cycled thr
 and the LD-MRS scan 0-80 ms old at planning time, the car at 8 m/s turning gently (motion compensation on).
 
 Timed per cycle: `ScanFuser.fuse` (transform, filters, motion, azimuth reduction) + `FreeSpaceBuilder.build`
-(fans of the free-space polygon and the 500 x 500 occupancy grid). Reported apart: the shapely union of the
-fans (`FreeSpace.polygon`, lazy: built only when read, e.g. by the publisher) and the grid message.
+(fans of the free-space polygon and the 500 x 500 occupancy grid). Reported apart: the same cycle with the fans
+deferred (`build(cloud, fans=False)`: computed only if read), the shapely union of the fans
+(`FreeSpace.polygon`, lazy: built only when read, e.g. by the publisher) and the grid message.
 
 Wall-clock p50/p99 are the figures; on a shared machine the thread's CPU time per cycle (`cpu_p50_us`,
 `cpu_p99_us`, the cycle without the time other processes held the core) is printed beside them.
@@ -248,6 +249,12 @@ def main() -> int:
         fast_ns.append(t2 - t0)
         fuse_ns.append(t1 - t0)
         space_ns.append(t2 - t1)
+    deferred_ns = []  # the same cycle with the fans deferred (built only if read): fusion + grid
+    for i in range(min(cycles, 5_000)):
+        scans, plan_ns = inputs[i % len(inputs)]
+        t0 = time.perf_counter_ns()
+        builder.build(fuser.fuse(scans, plan_ns, motion), fans=False)
+        deferred_ns.append(time.perf_counter_ns() - t0)
     base_ns = []
     for i in range(baseline_cycles):
         scans, plan_ns = inputs[i % len(inputs)]
@@ -275,6 +282,8 @@ def main() -> int:
         "p50_us": round(p50, 1), "p99_us": round(p99, 1),
         "cpu_p50_us": round(percentiles(cpu_ns)[0], 1), "cpu_p99_us": round(percentiles(cpu_ns)[1], 1),
         "fuse_p50_us": round(percentiles(fuse_ns)[0], 1), "fuse_p99_us": round(percentiles(fuse_ns)[1], 1),
+        "deferred_fans_p50_us": round(percentiles(deferred_ns)[0], 1),
+        "deferred_fans_p99_us": round(percentiles(deferred_ns)[1], 1),
         "freespace_p50_us": round(percentiles(space_ns)[0], 1),
         "freespace_p99_us": round(percentiles(space_ns)[1], 1),
         "baseline_p50_us": round(b50, 1), "baseline_p99_us": round(b99, 1),
@@ -289,6 +298,8 @@ def main() -> int:
           f"fans + grid p50 {figures['freespace_p50_us']} us)")
     print(f"  fast path, this thread's CPU time: p50 {figures['cpu_p50_us']} us  p99 {figures['cpu_p99_us']} us "
           f"(wall time minus preemption by other processes on a shared machine)")
+    print(f"  fans deferred (fusion + grid only): p50 {figures['deferred_fans_p50_us']} us  "
+          f"p99 {figures['deferred_fans_p99_us']} us")
     print(f"  baseline   p50 {b50:8.1f} us  p99 {b99:8.1f} us   ({baseline_cycles} cycles)   "
           f"ratio {figures['ratio_vs_baseline']}x")
     print(f"  lazy polygon union p50 {figures['polygon_union_p50_us']} us; grid message "

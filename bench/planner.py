@@ -121,7 +121,7 @@ class Cycle:
         self.fuser = ScanFuser.from_config(config)
         self.free = FreeSpaceBuilder.from_config(config)
         self.wheelbase = config.vehicle.wheelbase_m
-        self.fuser.warm_up()
+        self.free.warm_up(self.fuser.warm_up())  # no compilation inside the timed cycles
 
     def perceive(self, scans: list, plan_ns: int, speed: float, steering: float) -> tuple[object, object]:
         cloud = self.fuser.fuse(scans, plan_ns, VehicleMotion.from_road_wheel_angle(speed, steering, self.wheelbase))

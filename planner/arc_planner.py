@@ -8,7 +8,6 @@ code is produced by `warm_up()` at construction, so the first real cycle does no
 
 from __future__ import annotations
 
-import logging
 import math
 from collections import deque
 from collections.abc import Sequence
@@ -24,10 +23,11 @@ from planner.attractor import AttractorError, AttractorPose
 from planner.hypotheses import HypothesisSet, speed_length
 from planner.result import PlanResult
 
-log = logging.getLogger(__name__)
-
 _KERNELS = {"swept": kernels.evaluate_swept, "thesis": kernels.evaluate_thesis}
 _NO_SEGMENTS = np.zeros((0, 4), dtype=np.float64)
+SMOOTHING_TOLERANCE_RAD = 1e-9
+"""A smoothed mean this close to the chosen angle is the chosen angle: the mean of identical angles can
+differ from them in the last bit, which must not cost a collision check or report a smoothing."""
 
 
 class PlannerInputError(Atlascar2Error):
@@ -121,12 +121,32 @@ class ArcPlanner:
 
     # ------------------------------------------------------------------------------------------ set-up
     def warm_up(self) -> None:
-        """Compile (or load from the disk cache) every kernel with the dtypes and layouts `plan` uses."""
-        points = np.zeros((1, 2))
-        points[0, 0] = 1e3  # far away: nothing collides
-        for kernel in _KERNELS.values():
-            kernel(points, self._one_curvature_of(0.0), np.ones(1), self._geometry, np.zeros(3), self._params,
-                   np.zeros((1, 4)), self._one_nodes, self._one_terms)
+        """Compile (or load from the disk cache) every kernel call `plan` can make, in both collision modes.
+
+        Runs `plan` itself on the inputs a cycle brings (a read-only cloud as a `FusedCloud`'s, lane lines as
+        polylines and as `LaneSegments`) and the smoothing check on a free and on a blocked angle, so every
+        kernel sees exactly the dtypes and layouts the real calls pass. The steering history is restored.
+        """
+        far = np.array([[1e3, 0.0]])
+        ahead = np.array([[5.0, 0.0], [5.0, 0.5], [5.0, -0.5]])
+        for cloud in (far, ahead):
+            cloud.flags.writeable = False  # as planner.fusion hands clouds over
+        polylines = [np.array([[0.0, 50.0], [1.0, 50.0]])]
+        goal = AttractorPose(10.0, 0.0, 0.0)  # explicit: the configured attractor may need a route
+        own_kernel, history = self._kernel, list(self._history)
+        try:
+            for kernel in _KERNELS.values():
+                self._kernel = kernel
+                for cloud, lines in ((far, ()), (ahead, polylines), (far, lane_segments(polylines))):
+                    self.plan(cloud, 5.0, attractor=goal, lane_lines=lines)
+                points = obstacle_array(ahead)
+                segments = lane_segments(polylines).array
+                for angle in (0.0, 0.1):  # straight into `ahead` (blocked), and a turn
+                    self._angle_is_free(angle, 0, points, segments, 5.0)
+        finally:
+            self._kernel = own_kernel
+            self._history.clear()
+            self._history.extend(history)
 
     def reset(self) -> None:
         """Forget the steering history (e.g. after a stop, or when planning resumes after stale inputs)."""
@@ -183,7 +203,7 @@ class ArcPlanner:
             steering = float(angles[chosen])
             self._history.append(steering)
             mean = sum(self._history) / len(self._history)
-            if len(self._history) > 1 and mean != steering:
+            if len(self._history) > 1 and abs(mean - steering) > SMOOTHING_TOLERANCE_RAD:
                 if self._angle_is_free(mean, chosen, points, segments, speed):
                     steering, smoothed = mean, True
                 else:

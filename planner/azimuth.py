@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from planner.jit import njit
+from daemon.jit import njit
 
 
 def bin_count(bin_rad: float) -> int:
@@ -29,16 +29,20 @@ def pseudo_angle(x: float, y: float) -> float:  # pragma: no cover - compiled
 
     NaN for (0, 0) and for non-finite input (callers skip those).
     """
-    return 2.0 + math.copysign(1.0 - x / (abs(x) + abs(y)), y)
+    d = abs(x) + abs(y)
+    if not 0.0 < d < np.inf:  # never taken on real data, so never mispredicted
+        return math.nan
+    return 2.0 + math.copysign(1.0 - x / d, y)
 
 
 @njit
 def bin_of(x, y, lut, step, cell_edges, cells_per_unit):  # pragma: no cover - compiled
     """The bin of vector (x, y) for the tables of an `AzimuthBins`.
 
-    The kernels repeat these lines inline instead of calling this: a call that passes arrays costs their
-    reference counts (atomic operations), about 10 times the lookup itself (measured), and numba's disk cache
-    would not notice a change here in a caller of another module. Tests check the copies against atan2.
+    The kernels repeat these lines inline instead of calling this (or `pseudo_angle`): a call that passes
+    arrays costs their reference counts (atomic operations), about 10 times the lookup itself (measured), and
+    numba's disk cache does not notice a change to a function a cached kernel calls. Tests check the copies
+    against atan2.
     """
     q = pseudo_angle(x, y)
     if not q >= 0.0:

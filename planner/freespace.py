@@ -28,7 +28,8 @@ from __future__ import annotations
 import math
 import struct
 import zlib
-from dataclasses import dataclass
+from collections.abc import Callable
+from dataclasses import dataclass, field
 from functools import cached_property
 
 import numpy as np
@@ -36,9 +37,9 @@ import shapely
 
 from daemon.config.schema import AppConfig, Fusion, Grid, Sensor, Vehicle
 from daemon.errors import Atlascar2Error
-from planner.azimuth import AzimuthBins, diamond
+from planner.azimuth import AzimuthBins
 from planner.fusion import FusedCloud, ScanFuser
-from planner.jit import njit
+from daemon.jit import njit
 
 UNKNOWN = -1
 FREE = 0
@@ -92,9 +93,13 @@ def _mark_rays(cells, origins, points, src, x0, y0, inv_cell):  # pragma: no cov
     n = points.shape[0]
     hx = nx - 1e-9
     hy = ny - 1e-9
+    n_origins = origins.shape[0]
     for k in range(n):
-        ox = (origins[src[k], 0] - x0) * inv_cell
-        oy = (origins[src[k], 1] - y0) * inv_cell
+        o = src[k]
+        if o < 0 or o >= n_origins:
+            continue  # a sensor index without an origin (only in a hand-made cloud)
+        ox = (origins[o, 0] - x0) * inv_cell
+        oy = (origins[o, 1] - y0) * inv_cell
         ex = (points[k, 0] - x0) * inv_cell
         ey = (points[k, 1] - y0) * inv_cell
         if not (math.isfinite(ox) and math.isfinite(oy) and math.isfinite(ex) and math.isfinite(ey)):
@@ -122,14 +127,14 @@ def _mark_rays(cells, origins, points, src, x0, y0, inv_cell):  # pragma: no cov
 
 
 @njit
-def _fans(ray_xy, ray_src, ray_reason, obs_xy, obs_src, origins, headings, lut, next_edge, edges, cells_per_unit,
-          n_bins, best_d2, has_ray, vertices, counts):  # pragma: no cover - compiled
+def _fans(ray_xy, ray_src, ray_reason, obs_xy, obs_src, origins, headings, lut, step, cell_edges, cells_per_unit,
+          edges, n_bins, best_d2, has_ray, vertices, counts):  # pragma: no cover - compiled
     """Per sensor: the ring of its fan, two vertices per azimuth bin (about the sensor) that holds a ray.
 
     A bin's radius is its sensor's nearest obstacle in it, lowered to any nearer obstacle of another sensor in
     that direction (a low obstacle only the LD-MRS sees is not inside the LMS's fan either). A bin where the
     sensor itself saw no obstacle stays unknown whatever the others saw: their fans cover what they saw.
-    `lut`, `next_edge`, `edges`, `cells_per_unit`: an `AzimuthBins` (edges in the sensor frame).
+    `lut`, `step`, `cell_edges`, `cells_per_unit`, `edges`: an `AzimuthBins` (in the sensor frame).
     """
     n_sensors = origins.shape[0]
     n_cells = lut.shape[0]
@@ -153,19 +158,16 @@ def _fans(ray_xy, ray_src, ray_reason, obs_xy, obs_src, origins, headings, lut, 
             dy = ray_xy[i, 1] - oy
             rx = c * dx - sn * dy
             ry = sn * dx + c * dy
-            q = diamond(rx, ry)
-            if not q >= 0.0:
+            # azimuth.bin_of, inline (numba's disk cache would not see a change to a function it calls)
+            d = abs(rx) + abs(ry)
+            if not 0.0 < d < np.inf:
                 continue  # a non-finite ray (only in a hand-made cloud): never index with NaN
-            j = min(int(q * cells_per_unit), n_cells - 1)  # azimuth.bin_of, inline
-            k = lut[j]
-            e = next_edge[j]
-            if e >= 0 and edges[e, 0] * ry - edges[e, 1] * rx >= 0.0:
-                k = e
+            j = min(int((2.0 + math.copysign(1.0 - rx / d, ry)) * cells_per_unit), n_cells - 1)
+            k = lut[j] + step[j] * (cell_edges[j, 0] * ry - cell_edges[j, 1] * rx >= 0.0)
             hr[k] = True
-            if ray_reason[i] == 0:
-                d2 = dx * dx + dy * dy
-                if d2 < bd[k]:
-                    bd[k] = d2
+            # branch-free: which rays are obstacles and which are nearer is new data every cycle
+            d2 = dx * dx + dy * dy if ray_reason[i] == 0 else np.inf
+            bd[k] = min(bd[k], d2)
         for i in range(obs_xy.shape[0]):
             if obs_src[i] != s:
                 dx = obs_xy[i, 0] - ox
@@ -173,17 +175,13 @@ def _fans(ray_xy, ray_src, ray_reason, obs_xy, obs_src, origins, headings, lut, 
                 d2 = dx * dx + dy * dy
                 rx = c * dx - sn * dy
                 ry = sn * dx + c * dy
-                q = diamond(rx, ry)
-                if not q >= 0.0:
+                d = abs(rx) + abs(ry)  # azimuth.bin_of, inline
+                if not 0.0 < d < np.inf:
                     continue
-                j = min(int(q * cells_per_unit), n_cells - 1)  # azimuth.bin_of, inline
-                k = lut[j]
-                e = next_edge[j]
-                if e >= 0 and edges[e, 0] * ry - edges[e, 1] * rx >= 0.0:
-                    k = e
-                if d2 < bd[k]:  # an unknown bin has bd = inf but no own obstacle: leave it unknown
-                    if bd[k] < np.inf:
-                        bd[k] = d2
+                j = min(int((2.0 + math.copysign(1.0 - rx / d, ry)) * cells_per_unit), n_cells - 1)
+                k = lut[j] + step[j] * (cell_edges[j, 0] * ry - cell_edges[j, 1] * rx >= 0.0)
+                b = bd[k]
+                bd[k] = min(b, d2) if b < np.inf else b  # a bin without an own obstacle stays unknown
         m = 0
         full = True
         for k in range(n_bins):
@@ -298,16 +296,21 @@ class OccupancyGrid:
 # --------------------------------------------------------------------------------------------- free space
 @dataclass(frozen=True, eq=False)
 class FreeSpace:
-    """The free space at one planning instant: the grid (or None when not asked for) and the fans.
+    """The free space at one planning instant: the grid (None when not asked for) and the fans.
 
     `fans[s]` is sensor s's ring (K, 2) without the closing repeat (empty when the sensor was not used);
-    `polygon` is their union (shapely, built on first access, empty when no fan).
+    `polygon` is their union (shapely, empty when no fan). The fans are computed when built with
+    `fans=True` (the default), else on first access; the polygon always on first access.
     """
 
     stamp_ns: int
     sensors: tuple[str, ...]
-    fans: tuple[np.ndarray, ...]
     grid: OccupancyGrid | None
+    _make_fans: Callable[[], tuple[np.ndarray, ...]] = field(repr=False)
+
+    @cached_property
+    def fans(self) -> tuple[np.ndarray, ...]:
+        return self._make_fans()
 
     @cached_property
     def polygon(self) -> shapely.Geometry:
@@ -334,35 +337,47 @@ class FreeSpaceBuilder:
         self.polygon_bin_rad = polygon_bin_rad
         self._bins = AzimuthBins.make(polygon_bin_rad, FAN_BIN_OFFSET % polygon_bin_rad)
         self._n_bins = self._bins.n_bins
-        self._scratch_sensors = -1
+        self._scratch_shape = (0, 0)
+        self._best_d2 = np.empty((0, 0))
+        self._has_ray = np.empty((0, 0), dtype=np.bool_)
 
     @classmethod
     def from_config(cls, config: AppConfig) -> "FreeSpaceBuilder":
         bin_rad = config.fusion.azimuth_bin if config.fusion.azimuth_bin > 0 else DEFAULT_POLYGON_BIN
         return cls(config.fusion.grid, bin_rad)
 
-    def _scratch(self, n_sensors: int) -> None:
-        if n_sensors != self._scratch_sensors:
-            n = max(1, n_sensors)
-            self._best_d2 = np.empty((n, self._n_bins))
-            self._has_ray = np.empty((n, self._n_bins), dtype=np.bool_)
-            self._scratch_sensors = n_sensors
+    def build(self, cloud: FusedCloud, grid: bool = True, fans: bool = True) -> FreeSpace:
+        """The grid when `grid`; the fans now when `fans`, else when first read (`FreeSpace.fans` / `polygon`).
 
-    def build(self, cloud: FusedCloud, grid: bool = True) -> FreeSpace:
-        """Fans always; the grid when `grid` (a 500 x 500 grid costs a few tens of microseconds)."""
-        n_sensors = len(cloud.sensors)
-        self._scratch(n_sensors)
-        vertices = np.empty((max(1, n_sensors), 2 * self._n_bins + 1, 2))
-        counts = np.zeros(max(1, n_sensors), dtype=np.int64)
+        Costs on the real car's inputs: grid about 40 us, fans about 50 us (see bench/fusion.py). Deferred
+        fans are computed from this cycle's cloud whenever they are read, with their own scratch arrays.
+        """
+        occupancy = self.build_grid(cloud) if grid else None
+        if fans:
+            rings = self.build_fans(cloud)
+            return FreeSpace(cloud.plan_ns, cloud.sensors, occupancy, lambda: rings)
+        return FreeSpace(cloud.plan_ns, cloud.sensors, occupancy, lambda: self.build_fans(cloud, own_scratch=True))
+
+    def build_fans(self, cloud: FusedCloud, own_scratch: bool = False) -> tuple[np.ndarray, ...]:
+        """Each sensor's fan ring (the free-space polygon's parts), as `FreeSpace.fans`."""
+        n = max(1, len(cloud.sensors))
+        if own_scratch:
+            best_d2, has_ray = np.empty((n, self._n_bins)), np.empty((n, self._n_bins), dtype=np.bool_)
+        else:
+            if self._scratch_shape != (n, self._n_bins):
+                self._best_d2 = np.empty((n, self._n_bins))
+                self._has_ray = np.empty((n, self._n_bins), dtype=np.bool_)
+                self._scratch_shape = (n, self._n_bins)
+            best_d2, has_ray = self._best_d2, self._has_ray
+        vertices = np.empty((n, 2 * self._n_bins + 1, 2))
+        counts = np.zeros(n, dtype=np.int64)
         bins = self._bins
         if cloud.ray_end_xy.shape[0]:
             _fans(cloud.ray_end_xy, cloud.ray_sensor, cloud.ray_reason, cloud.all_points_xy, cloud.all_points_sensor,
-                  cloud.origins_xy, cloud.headings_rad, bins.lut, bins.next_edge, bins.edges, bins.cells_per_unit,
-                  self._n_bins, self._best_d2, self._has_ray, vertices, counts)
+                  cloud.origins_xy, cloud.headings_rad, bins.lut, bins.step, bins.cell_edges, bins.cells_per_unit,
+                  bins.edges, self._n_bins, best_d2, has_ray, vertices, counts)
         vertices.flags.writeable = False
-        fans = tuple(vertices[s, :counts[s]] for s in range(n_sensors))
-        occupancy = self.build_grid(cloud) if grid else None
-        return FreeSpace(cloud.plan_ns, cloud.sensors, fans, occupancy)
+        return tuple(vertices[s, :counts[s]] for s in range(len(cloud.sensors)))
 
     def build_grid(self, cloud: FusedCloud) -> OccupancyGrid:
         cells = np.full((self.rows, self.cols), UNKNOWN, dtype=np.int8)

@@ -31,7 +31,7 @@ import numpy as np
 from daemon.config.schema import AppConfig, Fusion, Sensor, Vehicle
 from planner.azimuth import AzimuthBins, nearest_per_bin
 from planner.frames import VehicleMotion, mounting_transform, planar_inverse, pose_change
-from planner.jit import njit
+from daemon.jit import njit
 from planner.scans import FLAG_BITS, PointScan, PolarScan, Scan
 
 _T = TypeVar("_T")
@@ -458,7 +458,7 @@ class ScanFuser:
             points_src = np.empty(size, dtype=np.int8)
             bins = self._bins
             kept = nearest_per_bin(obs_xy, n_obs, self.reduction_centre_xy[0], self.reduction_centre_xy[1],
-                                   bins.lut, bins.next_edge, bins.edges, bins.cells_per_unit, self._n_bins,
+                                   bins.lut, bins.step, bins.cell_edges, bins.cells_per_unit, self._n_bins,
                                    self._bin_index, self._bin_d2, points_xy, points_src, obs_src)
             _read_only(points_xy, points_src)
             points_xy = points_xy[:kept]

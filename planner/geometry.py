@@ -19,7 +19,7 @@ import math
 
 import numpy as np
 
-from planner.jit import njit
+from daemon.jit import njit
 
 TWO_PI = 2.0 * math.pi
 

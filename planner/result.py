@@ -70,12 +70,18 @@ class PlanResult:
     mode: str
     """Collision mode used: `swept` or `thesis`."""
     speed_mps: float
+    """Speed magnitude the lengths were sized for, m/s."""
     attractor: AttractorPose
     angles: np.ndarray
+    """(H,) road-wheel angles, rad, in priority order."""
     curvature: np.ndarray
+    """(H,) 1/m."""
     lengths_m: np.ndarray
+    """(H,) lengths planned, m."""
     clamped: np.ndarray
+    """(H,) True where the policy's length was cut to half a circle."""
     nodes: np.ndarray
+    """(H, n, 3) x, y, heading of every node."""
     terms: np.ndarray
     """(H, planner.kernels.COLUMNS): FS, CL, DAP, ADAP, DLO, their norms, score, first obstacle, ..."""
     chosen_index: int | None

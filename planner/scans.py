@@ -33,6 +33,13 @@ class ScanError(Atlascar2Error):
     """A scan whose arrays do not fit together (wrong shape, length or dtype)."""
 
 
+def _stamp(value: object, sensor: str) -> int:
+    try:
+        return int(value)  # type: ignore[call-overload]
+    except (TypeError, ValueError, OverflowError) as exc:
+        raise ScanError(f"{sensor}: stamp_ns must be an integer number of nanoseconds: {exc}") from None
+
+
 def _frozen(array: npt.ArrayLike, dtype: type, name: str, sensor: str) -> np.ndarray:
     try:
         result = np.ascontiguousarray(array, dtype=dtype)
@@ -70,7 +77,7 @@ class PolarScan:
         object.__setattr__(self, "ranges_m", ranges)
         object.__setattr__(self, "angles_rad", angles)
         object.__setattr__(self, "valid", valid)
-        object.__setattr__(self, "stamp_ns", int(self.stamp_ns))
+        object.__setattr__(self, "stamp_ns", _stamp(self.stamp_ns, self.sensor))
 
     def __len__(self) -> int:
         return int(self.ranges_m.shape[0])
@@ -104,7 +111,7 @@ class PointScan:
         object.__setattr__(self, "xyz_m", xyz)
         object.__setattr__(self, "flags", flags)
         object.__setattr__(self, "valid", valid)
-        object.__setattr__(self, "stamp_ns", int(self.stamp_ns))
+        object.__setattr__(self, "stamp_ns", _stamp(self.stamp_ns, self.sensor))
         if self.layer is not None:
             layer = _frozen(self.layer, np.uint8, "layer", self.sensor)
             if layer.shape != (count,):

@@ -242,9 +242,22 @@ def test_hand_made_clouds_with_wild_values_never_crash(ends: list, origin: tuple
     n = len(xy)
     origins = np.array([origin, origin], float)
     wild = dataclasses.replace(
-        cloud, points_xy=xy, points_sensor=np.zeros(n, np.int8), all_points_xy=xy,
-        all_points_sensor=np.zeros(n, np.int8), ray_end_xy=xy, ray_sensor=np.zeros(n, np.int8),
-        ray_reason=np.zeros(n, np.uint8), origins_xy=origins, headings_rad=np.array([heading, heading], float))
+        cloud, points_xy=xy, all_points_xy=xy,
+        all_points_sensor=np.zeros(n, np.int8), ray_end_xy=xy, ray_sensor=np.arange(n).astype(np.int8) - 3,
+        ray_reason=np.zeros(n, np.uint8), origins_xy=origins, headings_rad=np.array([heading, heading], float),
+        points_sensor=np.arange(n).astype(np.int8) % 5 - 1)  # some indices name no sensor
     space = FreeSpaceBuilder.from_config(cfg).build(wild)
     assert all(np.isfinite(fan).all() for fan in space.fans)
     assert space.grid.cells.shape == (500, 500)
+
+
+def test_deferred_fans_equal_eager_ones_even_after_later_cycles() -> None:
+    cfg = config(azimuth_bin_deg=0.6)
+    fuser, builder = ScanFuser.from_config(cfg), FreeSpaceBuilder.from_config(cfg)
+    first = fuser.fuse([lms(np.full(181, 8.0), np.linspace(-45, 45, 181))], 0, None)
+    deferred = builder.build(first, grid=False, fans=False)
+    assert deferred.grid is None
+    builder.build(fuser.fuse([lms(np.full(181, 3.0), np.linspace(-90, 0, 181))], 0, None))  # another cycle
+    eager = builder.build(first)
+    assert all(np.array_equal(a, b) for a, b in zip(deferred.fans, eager.fans))
+    assert deferred.polygon.equals(eager.polygon)

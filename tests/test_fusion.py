@@ -341,6 +341,10 @@ def test_scan_types_check_shapes_and_freeze_copies() -> None:
         PointScan("ldmrs", np.ones((3, 3)), np.zeros(2, np.uint8), np.ones(3, bool), 0)
     with pytest.raises(ScanError):
         PolarScan("lms", ["a"], [0.0], [True], 0)
+    with pytest.raises(ScanError):
+        PolarScan("lms", [1.0], [0.0], [True], "yesterday")  # type: ignore[arg-type]
+    with pytest.raises(ScanError):
+        PointScan("ldmrs", np.ones((1, 3)), [0], [True], float("nan"))  # type: ignore[arg-type]
     ranges = np.ones(3)
     scan = PolarScan("lms", ranges, np.zeros(3), np.ones(3, bool), 0)
     ranges[0] = 7.0

@@ -94,3 +94,56 @@ def test_warm_up_compiles_every_kernel_a_real_cycle_uses() -> None:
     stamps = dict.fromkeys(CAR.sensors, 0)
     builder.build(fuser.fuse(scans_of(World.road(rng), stamps, rng), 10 * MS, VehicleMotion(5.0, 0.1)))
     assert [len(kernel.signatures) for kernel in kernels] == compiled
+
+
+_FREESPACE_PROBE = """
+import json, sys
+from pathlib import Path
+import numba
+import numpy as np
+from daemon.config import load_config
+from planner import freespace
+from planner.frames import VehicleMotion
+from planner.freespace import FreeSpaceBuilder
+from planner.fusion import ScanFuser
+from planner.synthetic import World, ldmrs_scan, lms_scan
+
+def compiled():
+    return {name: sorted(map(str, item.signatures)) for name, item in vars(freespace).items()
+            if isinstance(item, numba.core.registry.CPUDispatcher)}
+
+car = load_config(Path("config/atlascar2.yaml"))
+builder = FreeSpaceBuilder.from_config(car)
+builder.warm_up()  # no cloud: the builder makes its own
+warm = compiled()
+rng = np.random.default_rng(7)
+world = World.road(rng)
+scans = [lms_scan(name, sensor, world, 0, rng) if sensor.kind == "lms1xx" else ldmrs_scan(name, sensor, world, 0, rng)
+         for name, sensor in car.sensors.items()]
+no_reduction = car.fusion.model_copy(update={"azimuth_bin": 0.0})
+occupied = 0
+for fuser in (ScanFuser.from_config(car), ScanFuser(car.sensors, no_reduction, car.vehicle, car.freshness.lidar_s)):
+    cloud = fuser.fuse(scans, 10_000_000, VehicleMotion(5.0, 0.1))
+    space = builder.build(cloud)
+    occupied += int((space.grid.cells == freespace.OCCUPIED).sum())
+    deferred = builder.build(cloud, grid=False, fans=False)
+    occupied += len(deferred.fans)
+json.dump({"warm": warm, "after": compiled(), "occupied": occupied}, sys.stdout)
+"""
+
+
+def test_warm_up_without_a_cloud_compiles_what_the_first_real_cycle_needs() -> None:
+    """In a fresh interpreter (nothing compiled by other tests): `warm_up()` with no argument, then real
+    three-sensor clouds (azimuth reduction on and off, fans now and deferred) add no kernel signature."""
+    import json
+    import subprocess
+    import sys
+
+    root = Path(__file__).resolve().parents[1]
+    done = subprocess.run([sys.executable, "-c", _FREESPACE_PROBE], cwd=root, capture_output=True, text=True,
+                          timeout=300)
+    assert done.returncode == 0, done.stderr
+    report = json.loads(done.stdout)
+    assert report["occupied"] > 0  # the cycles did mark the grid
+    assert report["warm"]["_mark_rays"] and report["warm"]["_fans"]
+    assert report["after"] == report["warm"]

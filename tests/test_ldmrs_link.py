@@ -213,3 +213,124 @@ async def test_flood_keeps_memory_bounded(rig: tuple[LdmrsEmulator, LdmrsClient,
     back = time.monotonic_ns()
     await wait_until(lambda: len(record.scans_after(back)) >= 2, RECOVERY_S, "streaming after the flood")
     assert client.framer.buffered < 64 * 1024
+
+
+class SilentDevice:
+    """Accepts connections, never answers a command, and sends junk every 50 ms: the client's reply wait is
+    cut into many short reads, as a device streaming something else would cut it."""
+
+    def __init__(self) -> None:
+        self.received: list[bytes] = []  # bytes from the client, one entry per connection
+
+    async def start(self) -> int:
+        self.server = await asyncio.start_server(self._serve, "127.0.0.1", 0)
+        return int(self.server.sockets[0].getsockname()[1])
+
+    async def stop(self) -> None:
+        self.server.close()
+
+    async def _serve(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+        index = len(self.received)
+        self.received.append(b"")
+
+        async def junk() -> None:
+            while True:
+                writer.write(b"\x00junk")
+                await asyncio.sleep(0.05)
+
+        task = asyncio.get_running_loop().create_task(junk())
+        try:
+            while data := await reader.read(65536):
+                self.received[index] += data
+        except ConnectionError:
+            pass
+        finally:
+            task.cancel()
+            writer.transport.abort()
+
+
+async def test_request_timeout_names_the_configured_timeout_and_get_status_is_resent() -> None:
+    device = SilentDevice()
+    port = await device.start()
+    record = Recorder()
+    client = LdmrsClient("127.0.0.1", port, on_state=record.states.append, request_timeout_s=0.6,
+                         status_retry_s=0.2)
+    client.start()
+    try:
+        await wait_until(lambda: any(s.state is LinkState.ERROR for s in record.states), 3.0, "the timeout")
+    finally:
+        await client.stop()
+        await device.stop()
+    error = next(s for s in record.states if s.state is LinkState.ERROR)
+    # The configured request timeout, not the few ms left when the last read began.
+    assert error.reason == "read status (GetStatus): no reply within 0.6 s"
+    first = device.received[0]
+    get_status = L.encode_message(L.GetStatus())
+    assert len(first) % len(get_status) == 0 and first.count(get_status) == len(first) // len(get_status)
+    assert 2 <= first.count(get_status) <= 4  # sent at 0, 0.2, 0.4 s (and maybe 0.6 on a slow loop); nothing else
+
+
+async def test_get_status_is_not_resent_when_retry_is_off() -> None:
+    device = SilentDevice()
+    port = await device.start()
+    record = Recorder()
+    client = LdmrsClient("127.0.0.1", port, on_state=record.states.append, request_timeout_s=0.4,
+                         status_retry_s=None)
+    client.start()
+    try:
+        await wait_until(lambda: any(s.state is LinkState.ERROR for s in record.states), 3.0, "the timeout")
+    finally:
+        await client.stop()
+        await device.stop()
+    assert next(s for s in record.states if s.state is LinkState.ERROR).reason == \
+        "read status (GetStatus): no reply within 0.4 s"
+    assert device.received[0] == L.encode_message(L.GetStatus())
+
+
+async def test_streams_again_soon_after_a_stall_without_waiting_out_a_request_timeout() -> None:
+    """The link reconnects while the device is still hung: the retried GetStatus is answered as soon as it
+    recovers. A long request timeout (3 s) makes waiting it out obvious; the margin to the bound is > 1 s."""
+    emulator = LdmrsEmulator(SyntheticScans())
+    port = await emulator.start()
+    record = Recorder()
+    client = LdmrsClient("127.0.0.1", port, on_scan=record.scans.append, on_state=record.states.append,
+                         request_timeout_s=3.0)
+    client.start()
+    try:
+        await wait_until(lambda: len(record.scans) >= 2, 3.0, "first scans")
+        stall_start = time.monotonic_ns()
+        emulator.stall(1.0)
+        commands_before = len(emulator.commands_received)
+        await wait_until(lambda: client.state is LinkState.STALE, 2.0, "stale")
+        stall_end = stall_start + 1_000_000_000
+        await asyncio.sleep(max(0.0, (stall_end - time.monotonic_ns()) / 1e9))
+        took = await wait_until(lambda: bool(record.scans_after(stall_end)), 3.0, "streaming after the stall")
+        assert took < 1.4
+        after = [s.state for s in record.states if s.at_ns > stall_start]
+        assert LinkState.ERROR not in after  # recovered on the first new connection, no timeout
+        assert after[-3:] == [LinkState.CONNECTING, LinkState.CONFIGURING, LinkState.STREAMING]
+        probes = [c for c in emulator.commands_received[commands_before:] if isinstance(c, L.GetStatus)]
+        assert len(probes) >= 2  # asked while hung, asked again
+    finally:
+        await client.stop()
+        await emulator.stop()
+
+
+def test_client_warms_up_the_scan_kernel(monkeypatch: pytest.MonkeyPatch) -> None:
+    from drivers.sick import ldmrs_scan
+
+    calls: list[int] = []
+    monkeypatch.setattr(ldmrs_scan, "warm_up", lambda: calls.append(1))
+    LdmrsClient("127.0.0.1", 1)
+    assert calls == [1]
+
+
+def test_warm_up_compiles_the_kernel_real_scans_use(monkeypatch: pytest.MonkeyPatch) -> None:
+    from drivers.sick import ldmrs_scan
+
+    L.decode_scan(synthetic_scan_body(5))  # the types every real body gives the kernel
+    compiled = list(ldmrs_scan._convert.signatures)
+    monkeypatch.setattr(ldmrs_scan, "_warm", False)
+    ldmrs_scan.warm_up()
+    assert ldmrs_scan._convert.signatures == compiled  # no other specialisation was needed
+    assert ldmrs_scan._warm

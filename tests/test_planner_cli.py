@@ -73,7 +73,7 @@ def test_warm_up_without_any_writable_cache_directory(tmp_path: Path) -> None:
     env = dict(os.environ, ATLASCAR2_CACHE_DIR=str(blocker / "cache"), XDG_CACHE_HOME=str(blocker / "xdg"),
                HOME=str(blocker / "home"), NUMBA_CACHE_DIR=str(blocker / "numba"))
     script = ("import numpy as np\n"
-              "from planner import jit\n"
+              "from daemon import jit\n"
               "from planner.arc_planner import ArcPlanner\n"
               "planner = ArcPlanner()\n"
               "result = planner.plan(np.array([[6.0, 0.0]]), 5.0)\n"

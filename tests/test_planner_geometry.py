@@ -13,7 +13,7 @@ from daemon.config.schema import Hypotheses, Length, Planner, Vehicle
 from planner.arc_planner import ArcPlanner
 from planner.geometry import points_in_polygon, segment_hits_swept, swept_contains
 from planner.hypotheses import HypothesisError, HypothesisSet, arc_pose, speed_length
-from planner.jit import njit
+from daemon.jit import njit
 
 VEHICLE = Vehicle()
 REAR, FRONT, HALF_WIDTH = VEHICLE.rear_overhang_m, VEHICLE.front_overhang_m, VEHICLE.width_m / 2

@@ -162,6 +162,86 @@ def test_smoothed_angle_is_published_when_free() -> None:
     assert result.advised_speed_mps == pytest.approx(10 - 9 * 15 / 41.5)
 
 
+def test_identical_choices_are_not_smoothed_and_cost_no_second_check() -> None:
+    """The mean of five equal angles may differ from them in the last bit: that is not a smoothing."""
+    config = Planner(hypotheses=Hypotheses(steering_angles_deg=(3.0,)), smoothing_samples=5)
+    planner = ArcPlanner(config, VEHICLE)
+    angle = float(planner.hypotheses.angles[0])
+    assert sum([angle] * 3) / 3 != angle  # the rounding this guards against happens for this angle
+    calls = []
+    kernel = planner._kernel
+
+    def counting(*args: object) -> object:
+        calls.append(args[1].size)  # hypotheses in this call: 1 for the smoothing check
+        return kernel(*args)
+
+    planner._kernel = counting
+    for _ in range(5):
+        result = planner.plan(NONE, 5.0)
+        assert result.chosen_index == 0 and not result.smoothed and not result.smoothing_blocked
+        assert result.advised_road_wheel_angle == angle  # the chosen angle itself, not its rounded mean
+    assert calls == [1] * 5  # one planning call per cycle, no collision check of a "smoothed" angle
+
+
+def test_smoothing_tolerance_still_smooths_real_differences() -> None:
+    planner = smoothing_planner()
+    planner.plan(np.array([[5.0, 0.0]]), 3.0)
+    result = planner.plan(np.array([[40.0, 40.0]]), 3.0)
+    assert result.smoothed and result.advised_road_wheel_angle == pytest.approx(math.radians(15))
+
+
+_WARM_UP_PROBE = """
+import json, math, sys
+import numba
+import numpy as np
+from daemon.config.schema import Hypotheses, Length, Planner, Vehicle
+from planner import geometry, kernels
+from planner.arc_planner import ArcPlanner, lane_segments
+from planner.hypotheses import arc_pose
+
+def compiled():
+    return {f"{module.__name__}.{name}": sorted(map(str, item.signatures))
+            for module in (kernels, geometry) for name, item in vars(module).items()
+            if isinstance(item, numba.core.registry.CPUDispatcher)}
+
+config = Planner(hypotheses=Hypotheses(steering_angles_deg=(0.0, 30.0)), smoothing_samples=2,
+                 length=Length(policy="fixed", fixed_m=6.0))
+planners = [ArcPlanner(config, Vehicle(), mode=mode) for mode in ("swept", "thesis")]
+warm = compiled()
+ahead = np.array([[5.0, 0.0]])
+on_mean_arc = np.array([arc_pose(math.tan(math.radians(15)) / Vehicle().wheelbase_m, 5.0)[:2]])
+far = np.array([[40.0, 40.0]])
+lines = [np.array([[0.0, 3.0], [20.0, 3.0]])]
+flags = []
+for planner in planners:
+    for cloud, lane in ((ahead, lines), (on_mean_arc, lane_segments(lines)), (ahead, ()), (far, lines)):
+        cloud = cloud.copy()
+        cloud.flags.writeable = False  # as planner.fusion hands clouds over
+        result = planner.plan(cloud, 3.0, lane_lines=lane)
+        flags.append([result.smoothed, result.smoothing_blocked])
+json.dump({"warm": warm, "after": compiled(), "flags": flags}, sys.stdout)
+"""
+
+
+def test_warm_up_compiles_the_smoothing_check_too() -> None:
+    """In a fresh interpreter (nothing compiled by other tests): after the planners' warm-up, cycles that
+    smooth, block a smoothed angle and use lane lines add no compiled (or cache-loaded) kernel signature."""
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    done = subprocess.run([sys.executable, "-c", _WARM_UP_PROBE], cwd=root, capture_output=True, text=True,
+                          timeout=300)
+    assert done.returncode == 0, done.stderr
+    report = json.loads(done.stdout)
+    # per mode: +30 (straight blocked), then 0 with the mean 15 blocked twice, then 0 with the mean 15 free
+    assert report["flags"] == [[False, False], [False, True], [False, True], [True, False]] * 2
+    assert report["warm"]["planner.kernels.evaluate_swept"] and report["warm"]["planner.kernels.evaluate_thesis"]
+    assert report["after"] == report["warm"]
+
+
 def test_route_attractor_and_errors() -> None:
     pose = AttractorPose.from_route((-5.0, 2.0), (5.0, 2.0), 12.0)
     assert (pose.x, pose.y, pose.heading) == pytest.approx((12.0, 2.0, 0.0))

@@ -200,3 +200,28 @@ async def test_connect_timeout_on_the_clock() -> None:
             s.close()
     error = next(s for s in states if s.state is LinkState.ERROR)
     assert "no answer within 2 s" in error.reason and error.at_ns == 2_000_000_000
+
+
+async def test_receive_by_names_the_whole_request_timeout() -> None:
+    clock = ManualClock()
+    conn = Connection(asyncio.StreamReader(), None, clock)  # type: ignore[arg-type]  # receive only reads
+    deadline = clock.monotonic_ns() + 1_000_000_000
+    clock.advance(0.96)
+    task = asyncio.ensure_future(conn.receive_by(deadline, 1.0, "read status"))
+    await until(lambda: clock.next_deadline_ns() is not None, "the read timer")
+    clock.advance(0.04)
+    with pytest.raises(LinkTimeout, match=r"^read status: no reply within 1 s$"):
+        await task
+    with pytest.raises(LinkTimeout, match=r"^read status: no reply within 1 s$"):
+        await conn.receive_by(deadline, 1.0, "read status")  # already past the deadline
+
+
+def test_constructor_calls_the_warm_up_hook() -> None:
+    class Warmed(LineLink):
+        warmed = 0
+
+        def warm_up(self) -> None:
+            Warmed.warmed += 1
+
+    Warmed("127.0.0.1", 1)
+    assert Warmed.warmed == 1

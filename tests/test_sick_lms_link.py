@@ -419,3 +419,38 @@ def test_client_streaming_path_survives_any_bytes(chunks: list[bytes], framing: 
         client.feed(chunk + good[: len(good) // (k + 2)], 10**9 + k)
         client.feed(good, 10**9 + k)
     assert len(rec.scans) >= max(0, len(chunks) - 1) and all(s.scan.ranges[0] == 3.0 for s in rec.scans)
+
+
+async def test_request_timeout_names_the_configured_timeout() -> None:
+    """A device that never answers but keeps sending junk cuts the reply wait into short reads: the timeout
+    must still name the request's own timeout, not what was left of it when the last read began."""
+
+    async def serve(reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+        try:
+            while not reader.at_eof():
+                writer.write(b"\x00junk")
+                await asyncio.sleep(0.05)
+        finally:
+            writer.transport.abort()
+
+    server = await asyncio.start_server(serve, "127.0.0.1", 0)
+    rec = Recorder()
+    client = LmsClient("127.0.0.1", server.sockets[0].getsockname()[1], on_state=rec.on_state,
+                       request_timeout_s=0.4)
+    client.start()
+    try:
+        await wait_for(lambda: LinkState.ERROR in rec.state_names(), 3.0, "the timeout")
+    finally:
+        await client.stop()
+        server.close()
+    error = next(s for s in rec.states if s.state is LinkState.ERROR)
+    assert error.reason == "log in (sMN SetAccessMode): no reply within 0.4 s"
+
+
+def test_client_warms_up_the_scan_decoder(monkeypatch: pytest.MonkeyPatch) -> None:
+    from drivers.sick import lms_scan
+
+    calls: list[int] = []
+    monkeypatch.setattr(lms_scan, "warm_up", lambda: calls.append(1))
+    LmsClient("127.0.0.1", 1)
+    assert calls == [1]

@@ -15,16 +15,16 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                     "steering and speed, the vehicle speed from CAN, the distance to obstacles, the sensors "
                     "used and warnings. At t = 8 s the LD-MRS emulator stalls for 1 s to show the freshness "
                     "handling: no decision is published from stale inputs. Ctrl-C ends it with a summary.")
-    parser.add_argument("--config", default="config/loopback.yaml", metavar="FILE",
-                        help="configuration (default config/loopback.yaml; sensors must be on loopback and the "
-                             "CAN interface 'virtual')")
+    parser.add_argument("--config", default=None, metavar="FILE",
+                        help="configuration (default config/loopback.yaml, here or in the source tree; sensors "
+                             "must be on loopback and the CAN interface 'virtual')")
     parser.add_argument("--seconds", type=float, default=None, metavar="N",
                         help="stop after N seconds of cycles (default: run until Ctrl-C)")
     parser.add_argument("--json", action="store_true", help="JSON lines instead of text")
     parser.add_argument("--stall-at", type=float, default=8.0, metavar="S",
                         help="when the LD-MRS emulator stalls, seconds after the first cycle (default 8; "
                              "negative: no fault)")
-    parser.add_argument("--stall-for", type=float, default=1.0, metavar="S",
+    parser.add_argument("--stall-for", type=float, default=1.0, metavar="D",
                         help="how long it stalls (default 1 s)")
     parser.add_argument("--verbose", action="store_true",
                         help="also show the drivers' and emulators' own log lines (default: errors only; every "
@@ -34,53 +34,82 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     import asyncio
+    import logging
+    import os
     import signal
 
     from daemon.config import load_config
-    from daemon.demo.pipeline import DemoPipeline
-    from daemon.demo.rig import Fault, Scenario
-    from daemon.demo.render import HEADER, json_line, summary_text, text_line
     from daemon.errors import Atlascar2Error
 
-    import logging
-
-    if not args.verbose:
+    if not args.verbose:  # every state change is a demo line already; the drivers' own lines would repeat them
         logging.getLogger().setLevel(logging.ERROR)
     if args.seconds is not None and args.seconds <= 0:
         print("atlascar2 demo: --seconds must be positive", file=sys.stderr)
         return 2
+    if args.stall_for <= 0:
+        print("atlascar2 demo: --stall-for must be positive", file=sys.stderr)
+        return 2
     try:
-        config = load_config(args.config)
+        config = load_config(args.config or _default_config())
     except Atlascar2Error as exc:
         print(f"atlascar2 demo: {exc}", file=sys.stderr)
         return 2
     if config.planner.jit_cache_dir is not None:
-        from planner import jit
+        from daemon import jit
 
         jit.configure_cache_dir(config.planner.jit_cache_dir)
-    faults = (Fault("ldmrs", args.stall_at, args.stall_for),) if args.stall_at >= 0 and "ldmrs" in config.sensors \
-        else ()
+    # Only now the modules that import numba kernels: the cache directory is fixed when they are imported.
+    from daemon.demo.pipeline import DemoPipeline
+    from daemon.demo.records import Cycle, Event
+    from daemon.demo.render import HEADER, json_line, summary_text, text_line
+    from daemon.demo.rig import Fault, Scenario
+    ldmrs = next((name for name, s in config.sensors.items() if s.enabled and s.kind == "ldmrs"), None)
+    faults = (Fault(ldmrs, args.stall_at, args.stall_for),) if ldmrs is not None and args.stall_at >= 0 else ()
+    printed_header = args.json  # the header comes with the first line: a refused start prints only the error
+    pipeline: DemoPipeline | None = None
 
-    header = [not args.json]  # printed with the first line, so that a refused start prints only the error
+    def write(text: str) -> None:
+        if sys.stdout.closed:
+            return
+        try:
+            sys.stdout.write(text + "\n")
+            sys.stdout.flush()
+        except BrokenPipeError:  # `atlascar2 demo | head`: stop quietly
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+            sys.stdout.close()
+            if pipeline is not None:
+                pipeline.request_stop()
 
-    def emit(item: object) -> None:
-        line = json_line(item) if args.json else text_line(item)  # type: ignore[arg-type]
-        if header[0]:
-            line, header[0] = HEADER + "\n" + line, False
-        sys.stdout.write(line + "\n")
-        sys.stdout.flush()
+    def emit(item: Cycle | Event) -> None:
+        nonlocal printed_header
+        line = json_line(item) if args.json else text_line(item)
+        if not printed_header:
+            line, printed_header = f"{HEADER}\n{line}", True
+        write(line)
 
     async def main() -> int:
+        nonlocal pipeline
         pipeline = DemoPipeline(config, Scenario(faults=faults), on_event=emit)
         loop = asyncio.get_running_loop()
         for signum in (signal.SIGINT, signal.SIGTERM):
             loop.add_signal_handler(signum, pipeline.request_stop)
         summary = await pipeline.run(args.seconds)
-        sys.stdout.write((json_line(summary) if args.json else summary_text(summary)) + "\n")
+        write(json_line(summary) if args.json else summary_text(summary))
         return 0
 
+    print("atlascar2 demo: starting on 127.0.0.1 (the first run compiles the numba kernels, ~15 s; later runs "
+          "load them from the cache)", file=sys.stderr, flush=True)
     try:
         return asyncio.run(main())
     except Atlascar2Error as exc:
         print(f"atlascar2 demo: {exc}", file=sys.stderr)
         return 2
+
+
+def _default_config() -> str:
+    """config/loopback.yaml of the current directory, else of the source tree this package runs from."""
+    from pathlib import Path
+
+    here = Path("config/loopback.yaml")
+    tree = Path(__file__).resolve().parents[2] / "config" / "loopback.yaml"
+    return str(here if here.exists() or not tree.exists() else tree)

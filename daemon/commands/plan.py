@@ -33,7 +33,7 @@ def run(args: argparse.Namespace) -> int:
     except Atlascar2Error as exc:
         print(f"atlascar2 plan: {exc}", file=sys.stderr)
         return 2
-    from planner import jit
+    from daemon import jit
 
     if config.planner.jit_cache_dir is not None:
         jit.configure_cache_dir(config.planner.jit_cache_dir)

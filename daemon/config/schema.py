@@ -275,7 +275,7 @@ class Planner(Section):
     attractor: Attractor = Attractor()
     """Attractor point."""
     jit_cache_dir: ConfigPath | None = None
-    """Where numba caches compiled code; empty = $ATLASCAR2_CACHE_DIR, then ~/.cache/atlascar2/numba."""
+    """Where numba caches compiled code; empty = $ATLASCAR2_CACHE_DIR/numba, then ~/.cache/atlascar2/numba."""
 
 
 # ------------------------------------------------------------------------------------------------- fusion

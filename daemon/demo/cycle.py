@@ -26,7 +26,7 @@ from planner.arc_planner import ArcPlanner
 from planner.frames import VehicleMotion
 from planner.freespace import OCCUPIED, FreeSpaceBuilder
 from planner.fusion import ScanFuser
-from planner.scans import PolarScan, Scan
+from planner.scans import Scan
 
 HOLD = "HOLD: no decision"
 NO_FREE_PATH = "no free path: stop"
@@ -43,18 +43,12 @@ class PlanningCycle:
         self.warm_up()
 
     def warm_up(self) -> None:
-        """Compile or load every kernel now: the first real cycle must not pay for JIT."""
-        self.fuser.warm_up()
-        probe = [PolarScan(name, np.full(3, 5.0), np.array([-0.1, 0.0, 0.1]), np.ones(3, bool), 0)
-                 for name in self.fuser.sensors]
-        self.freespace.warm_up(self.fuser.fuse(probe, 0, None))
-        # ArcPlanner.warm_up() does not reach the smoothing check (a writable one-element curvature with the
-        # read-only obstacle array of a FusedCloud): without this, numba compiled it for seconds on the third
-        # cycle. Two plans with different choices force that path; then forget them.
-        for points in (np.array([[1e3, 0.0]]), np.array([[5.0, 0.3], [5.0, 0.0], [5.0, -0.3]])):
-            points.flags.writeable = False
-            self.planner.plan(points, 2.0)
-        self.planner.reset()
+        """Compile or load every kernel now: the first real cycle must not pay for JIT.
+
+        The fuser's warm-up cloud has the real clouds' array types, so it warms the free-space kernels too;
+        the planner warmed itself (smoothing check included) when it was made.
+        """
+        self.freespace.warm_up(self.fuser.warm_up())
 
     def run(self, scans: Iterable[Scan], vehicle: VehicleState, now_ns: int, t_s: float = 0.0) -> Cycle:
         """One cycle at `now_ns` (host monotonic) from the newest scan per sensor and the vehicle state."""

@@ -35,6 +35,8 @@ from drivers.obd2.driver import CanDriver
 from drivers.obd2.state import Reading
 from drivers.sick.clients import client_for
 from drivers.sick.ldmrs import LdmrsScan
+from drivers.sick.ldmrs_scan import decode_scan
+from drivers.sick.ldmrs_synthetic import synthetic_scan_body
 from drivers.sick.link import LinkState, ReceivedScan, SensorLink, StateChange
 from drivers.sick.lms_scan import LmsScan
 from planner.scans import PointScan, PolarScan, Scan
@@ -84,6 +86,8 @@ class DemoPipeline:
             await self._start()
             await self._wait_ready()
             self._t0_ns = self.clock.monotonic_ns()
+            assert self.rig is not None
+            self.rig.go(self._t0_ns)
             self._flush_early_events()
             faults = [asyncio.create_task(self._inject(fault)) for fault in self.scenario.faults]
             await self._cycle_loop(seconds)
@@ -97,6 +101,7 @@ class DemoPipeline:
     async def _start(self) -> None:
         config = self.config
         self.planning = PlanningCycle(config)  # JIT before anything streams
+        _warm_ldmrs_decoder()
         self.rig = EmulatedCar(config, self.scenario, self.clock)
         await self.rig.start()
         self.can = CanDriver(config.can, config.vehicle, config.freshness, clock=self.clock)
@@ -228,3 +233,9 @@ class DemoPipeline:
         self.summary.count(cycle)
         self.on_event(cycle)
         return cycle
+
+
+def _warm_ldmrs_decoder() -> None:
+    """Compile (or load) the LD-MRS scan decoder now: the client does not, and a first scan that costs a second
+    of JIT on the event loop would stall every other link (the LMS client warms its decoder itself)."""
+    decode_scan(synthetic_scan_body(0))

@@ -44,7 +44,7 @@ def summary_text(summary: Summary) -> str:
             f"{summary.holds} holds, {summary.no_free_path} without a free path; {summary.warnings} warnings\n"
             f"  fusion + free space + planning per decision: {plan}\n"
             f"  scans received: {scans}\n"
-            f"  connections made: {connects}; CAN frames refused: {summary.can_bad_frames}")
+            f"  connections made: {connects}; bad CAN frames: {summary.can_bad_frames}")
 
 
 def json_line(item: Cycle | Event | Summary) -> str:

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import ipaddress
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import can
 
@@ -24,11 +24,16 @@ from daemon.demo.world import DemoWorld, Layout, WorldLdmrsScans, WorldLmsScans
 from daemon.errors import Atlascar2Error
 from drivers.obd2.dbc import load_dbc
 from drivers.obd2.emulator import EcuEmulator
-from drivers.obd2.motion import MotionSample, ScriptedMotion
+from drivers.obd2.motion import MotionSample, MotionSource, ScriptedMotion
 from drivers.obd2.state import Gear
 from drivers.sick.emulator import DeviceEmulator
-from drivers.sick.ldmrs_emulator import LdmrsEmulator
+from drivers.sick.ldmrs_emulator import SEND_DELAY_S, SWEEP_FRACTION, LdmrsEmulator
 from drivers.sick.lms_emulator import LmsEmulator
+
+
+_NOT_YET = 2**62  # a world start far in the future: nothing has moved yet
+LMS_SWEEP_LEAD = 0.75
+"""The LMS emulator stamps a sweep 0.75 of a period before it sends it (`LmsEmulator.next_telegram`)."""
 
 
 class DemoError(Atlascar2Error):
@@ -63,6 +68,26 @@ class Scenario:
                                (self.ramp_s, MotionSample(self.speed_mps, steering, Gear.D))])
 
 
+class HeldMotion:
+    """A motion script that waits: the car stands (the script's first sample) until `go()`, then runs it.
+
+    The ECU emulator asks for `sample(t_s)` with `t_s` since its own start; `go(offset_s)` says how far into
+    that the script begins, so the scenario's t = 0 is the demo's first cycle, however long start-up took.
+    """
+
+    def __init__(self, script: MotionSource) -> None:
+        self.script = script
+        self.offset_s: float | None = None
+
+    def go(self, offset_s: float) -> None:
+        self.offset_s = offset_s
+
+    def sample(self, t_s: float) -> MotionSample:
+        if self.offset_s is None:
+            return replace(self.script.sample(0.0), speed_mps=0.0)
+        return self.script.sample(max(0.0, t_s - self.offset_s))
+
+
 def check_loopback(config: AppConfig) -> None:
     """Refuse anything but loopback sensors and a `virtual` CAN bus."""
     for name, sensor in config.sensors.items():
@@ -91,25 +116,30 @@ class EmulatedCar:
         self.scenario = scenario
         self.clock = clock
         self.motion = scenario.motion()
-        self.world = DemoWorld(scenario.layout, self.motion, clock)
+        self.world = DemoWorld(scenario.layout, self.motion, clock, start_ns=_NOT_YET)
+        self._held = HeldMotion(self.motion)
+        self._ecu_start_ns = 0
         self.emulators: dict[str, DeviceEmulator] = {}
         self._ecu: EcuEmulator | None = None
         self._ecu_bus: can.BusABC | None = None
 
     async def start(self) -> None:
-        """Serve every emulator (DemoError if a port is taken), then start the car; the world starts now."""
-        self.world.start_ns = self.clock.monotonic_ns()
+        """Serve every emulator (DemoError if a port is taken) and the ECU; the car stands until `go()`."""
         for index, (name, sensor) in enumerate(self.config.sensors.items()):
             if not sensor.enabled:
                 continue
             emulator: DeviceEmulator
             if sensor.kind == "lms1xx":
-                emulator = LmsEmulator(WorldLmsScans(self.world, sensor, seed=index),
-                                       framing=sensor.effective_protocol,  # type: ignore[arg-type]
-                                       host=sensor.host, port=sensor.effective_port, clock=self.clock)
+                lms = LmsEmulator(framing=sensor.effective_protocol,  # type: ignore[arg-type]
+                                  host=sensor.host, port=sensor.effective_port, clock=self.clock)
+                lms.source = WorldLmsScans(self.world, sensor, seed=index,
+                                           sweep_lead_s=lambda e=lms: LMS_SWEEP_LEAD * e.period_s)
+                emulator = lms
             else:
-                emulator = LdmrsEmulator(WorldLdmrsScans(self.world, sensor, seed=index), host=sensor.host,
-                                         port=sensor.effective_port, clock=self.clock)
+                ldmrs = LdmrsEmulator(host=sensor.host, port=sensor.effective_port, clock=self.clock)
+                ldmrs.source = WorldLdmrsScans(self.world, sensor, seed=index,
+                                               sweep_lead_s=lambda e=ldmrs: SEND_DELAY_S + SWEEP_FRACTION * e.period_s)
+                emulator = ldmrs
             try:
                 await emulator.start()
             except OSError as exc:
@@ -118,7 +148,13 @@ class EmulatedCar:
                                 f"{exc.strerror or exc} (is another demo or emulator running?)") from None
             self.emulators[name] = emulator
         self._ecu_bus = can.Bus(interface="virtual", channel=self.config.can.channel)
-        self._ecu = EcuEmulator(self._ecu_bus, load_dbc(self.config.can.dbc), motion=self.motion).start()
+        self._ecu_start_ns = self.clock.monotonic_ns()  # the emulator counts its script time from here
+        self._ecu = EcuEmulator(self._ecu_bus, load_dbc(self.config.can.dbc), motion=self._held).start()
+
+    def go(self, at_ns: int) -> None:
+        """Start the scenario at `at_ns`: the ECU's script and the world's scrolling begin together."""
+        self.world.start_ns = at_ns
+        self._held.go((at_ns - self._ecu_start_ns) / 1e9)
 
     def stall(self, sensor: str, seconds: float) -> None:
         """KeyError if `sensor` has no emulator."""

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import math
 import threading
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -106,7 +107,8 @@ class DemoWorld:
         return World(np.array(walls, dtype=np.float64))
 
     def nearest_box_ahead_m(self, t_ns: int) -> float:
-        """Distance from the rear axle to the far end of the nearest box not yet passed (for the display)."""
+        """Distance from the rear axle to the near end of the first box not yet passed (negative while the car
+        is alongside it): the scene's truth, for the JSON output and the tests."""
         layout = self.layout
         travelled = self.odometer_m(t_ns)
         k = math.floor((travelled - layout.box_x_m - layout.box_length_m) / layout.period_m) + 1
@@ -121,8 +123,12 @@ def _sensor_pose(sensor: Sensor) -> tuple[np.ndarray, float]:
 class WorldLmsScans:
     """LMS151 scans (541 beams, -135..+135 deg) of `world` from `sensor`'s mounting: an `LmsEmulator` source."""
 
-    def __init__(self, world: DemoWorld, sensor: Sensor, seed: int = 0, noise_m: float = 0.01) -> None:
+    def __init__(self, world: DemoWorld, sensor: Sensor, seed: int = 0, noise_m: float = 0.01,
+                 sweep_lead_s: Callable[[], float] = lambda: 0.0) -> None:
         self.world = world
+        self.sweep_lead_s = sweep_lead_s
+        """The scene is cast this long before the scan is sent: when the emulator says the sweep was (a
+        function: the client may change the scan rate)."""
         self.origin, self.yaw = _sensor_pose(sensor)
         self.max_range_m = min(sensor.max_range_m, 49.0)
         self.noise_m = noise_m
@@ -132,7 +138,7 @@ class WorldLmsScans:
         self.produced = 0
 
     def next_scan(self) -> ScanTelegram | None:
-        walls = self.world.walls_at(self.world.clock.monotonic_ns())
+        walls = self.world.walls_at(self.world.clock.monotonic_ns() - round(self.sweep_lead_s() * 1e9))
         ranges = walls.cast(self.origin, self.azimuth, self.max_range_m)
         ranges = np.where(ranges > 0, ranges + self._rng.normal(0.0, self.noise_m, ranges.shape), 0.0)
         self.produced += 1
@@ -145,8 +151,12 @@ class WorldLdmrsScans:
     Beams of the lower layers that reach the ground before a wall return a ground-flagged point there.
     """
 
-    def __init__(self, world: DemoWorld, sensor: Sensor, seed: int = 0, noise_m: float = 0.02) -> None:
+    def __init__(self, world: DemoWorld, sensor: Sensor, seed: int = 0, noise_m: float = 0.02,
+                 sweep_lead_s: Callable[[], float] = lambda: 0.0) -> None:
         self.world = world
+        self.sweep_lead_s = sweep_lead_s
+        """The scene is cast this long before the scan is sent: when the emulator says the sweep began (a
+        function: the client may change the scan rate)."""
         self.origin, self.yaw = _sensor_pose(sensor)
         self.height_m = sensor.mounting.z
         self.max_range_m = min(sensor.max_range_m, 200.0)
@@ -158,7 +168,7 @@ class WorldLdmrsScans:
         self.produced = 0
 
     def next_scan(self) -> bytes | None:
-        walls = self.world.walls_at(self.world.clock.monotonic_ns())
+        walls = self.world.walls_at(self.world.clock.monotonic_ns() - round(self.sweep_lead_s() * 1e9))
         planar = walls.cast(self.origin, self.azimuth + self.yaw, self.max_range_m)
         cos_el = np.cos(self.elevation)
         distance = np.where(planar > 0, planar / cos_el, 0.0)

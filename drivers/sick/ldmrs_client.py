@@ -3,7 +3,10 @@
 Start-up exchange (each command waits for its reply; a reply with bit 15 set fails the exchange with a
 `DeviceError` naming the step, so the link reports ERROR and reconnects after the backoff):
 
-1. `GetStatus` -> firmware, FPGA version, temperature, serial (kept in `device_status`, logged)
+1. `GetStatus` -> firmware, FPGA version, temperature, serial (kept in `device_status`, logged). Sent again
+   every `status_retry_s` (0.2 s) until answered within `request_timeout_s`: after a stall the link reconnects
+   while the device may still be hung, and the first request it can answer should be the next one, not one a
+   whole timeout later. Only this read-only probe is repeated; a late duplicate reply goes to `on_message`.
 2. `StopMeasure` (parameters are changed while the device is idle; a refusal here is only logged: the device
    may not have been measuring)
 3. `SetParameter 0x1012` data output flags (active low: scans and errors on, objects if `objects=True`)
@@ -27,8 +30,9 @@ from collections import deque
 from collections.abc import Callable
 from typing import Any
 
-from daemon.clock import Clock
+from daemon.clock import Clock, seconds_to_ns
 from drivers.sick import ldmrs as L
+from drivers.sick import ldmrs_scan
 from drivers.sick.errors import DeviceError, SickProtocolError
 from drivers.sick.link import Connection, LinkTimeout, SensorLink
 from drivers.sick.timesync import DeviceClockMapper
@@ -48,10 +52,12 @@ class LdmrsClient(SensorLink[L.LdmrsScan]):
                  on_message: Callable[[L.LdmrsMessage], None] | None = None,
                  min_range_m: float = L.DEFAULT_MIN_RANGE_M, max_range_m: float = L.DEFAULT_MAX_RANGE_M,
                  scan_frequency_hz: float | None = None, objects: bool = False, reject_damaged: bool = False,
-                 request_timeout_s: float = 1.0, stop_measure_on_shutdown: bool = False,
-                 **link_options: Any) -> None:
+                 request_timeout_s: float = 1.0, status_retry_s: float | None = 0.2,
+                 stop_measure_on_shutdown: bool = False, **link_options: Any) -> None:
         if scan_frequency_hz is not None and scan_frequency_hz not in SCAN_FREQUENCIES_HZ:
             raise ValueError(f"scan frequency {scan_frequency_hz} Hz: an LD-MRS offers 12.5, 25 or 50 Hz")
+        if request_timeout_s <= 0 or (status_retry_s is not None and status_retry_s <= 0):
+            raise ValueError("request_timeout_s and status_retry_s must be positive (status_retry_s None: no retry)")
         super().__init__(host, port or DEFAULT_PORT, name=name, clock=clock, on_scan=on_scan, on_state=on_state,
                          **link_options)
         self.on_message = on_message
@@ -61,6 +67,8 @@ class LdmrsClient(SensorLink[L.LdmrsScan]):
         self.objects = objects
         self.reject_damaged = reject_damaged
         self.request_timeout_s = request_timeout_s
+        self.status_retry_s = status_retry_s
+        """GetStatus, the first request of a connection, is resent this often until answered (None: never)."""
         self.stop_measure_on_shutdown = stop_measure_on_shutdown
         """Off by default: the LD-MRS serves every connected client, and stopping it stops them all."""
         self.framer = L.LdmrsFramer()
@@ -82,12 +90,15 @@ class LdmrsClient(SensorLink[L.LdmrsScan]):
                    connect_timeout_s=sensor.connect_timeout_s, silence_timeout_s=sensor.silence_timeout_s, **kwargs)
 
     # ------------------------------------------------------------------------------------- link hooks
+    def warm_up(self) -> None:
+        ldmrs_scan.warm_up()
+
     def reset(self) -> None:
         self.framer.clear()
         self._pending.clear()
 
     async def configure(self, conn: Connection) -> None:
-        reply = await self._command(conn, L.GetStatus(), "read status")
+        reply = await self._command(conn, L.GetStatus(), "read status", resend_s=self.status_retry_s)
         self.device_status = reply.status
         if self.device_status is not None:
             s = self.device_status
@@ -186,23 +197,38 @@ class LdmrsClient(SensorLink[L.LdmrsScan]):
         self._pending.extend(scans)
         return found
 
-    async def _command(self, conn: Connection, command: L.LdmrsCommand, step: str,
-                       required: bool = True) -> L.LdmrsReply:
-        """Send `command` and return its reply; a failed reply raises DeviceError (or is logged if not required)."""
-        await conn.send(L.encode_message(command))
-        deadline = self.clock.monotonic_ns() + int(self.request_timeout_s * 1e9)
+    async def _command(self, conn: Connection, command: L.LdmrsCommand, step: str, required: bool = True,
+                       resend_s: float | None = None) -> L.LdmrsReply:
+        """Send `command` and return its reply; a failed reply raises DeviceError (or is logged if not required).
+
+        With `resend_s` the command is sent again every `resend_s` until a reply comes (only for commands that
+        are safe to repeat); the whole exchange is still limited to `request_timeout_s`.
+        """
+        request = L.encode_message(command)
+        what = f"{step} ({command.name})"
+        await conn.send(request)
+        now = self.clock.monotonic_ns()
+        deadline = now + seconds_to_ns(self.request_timeout_s)
+        period_ns = None if resend_s is None else seconds_to_ns(resend_s)
+        resend_at = deadline if period_ns is None else now + period_ns
         while True:
             reply = self._take_reply(command.command_id, step)
             if reply is not None:
                 if reply.failed:
-                    reason = (f"{step} ({command.name}): the device answered with a failure "
-                              f"(0x{0x8000 | reply.command_id:04X})")
+                    reason = f"{what}: the device answered with a failure (0x{0x8000 | reply.command_id:04X})"
                     if required:
                         raise DeviceError(reason)
                     log.info("%s: %s", self.name, reason)
                 return reply
-            remaining = (deadline - self.clock.monotonic_ns()) / 1e9
-            if remaining <= 0:
-                raise LinkTimeout(f"{step} ({command.name}): no reply within {self.request_timeout_s:g} s")
-            data, recv_ns = await conn.receive(remaining, f"{step} ({command.name})")
+            now = self.clock.monotonic_ns()
+            if period_ns is not None and resend_at <= now < deadline:
+                log.debug("%s: %s: no reply yet, asking again", self.name, what)
+                await conn.send(request)
+                resend_at = now + period_ns
+            try:
+                data, recv_ns = await conn.receive_by(min(deadline, resend_at), self.request_timeout_s, what)
+            except LinkTimeout:
+                if self.clock.monotonic_ns() >= deadline:
+                    raise
+                continue  # time to ask again
             self._pump(data, recv_ns)

@@ -23,7 +23,7 @@ import numpy as np
 
 from drivers.sick.errors import DecodeError
 from drivers.sick.ldmrs_framing import ntp_to_seconds
-from planner.jit import njit
+from daemon.jit import njit
 
 SCAN_HEADER = struct.Struct("<HHHQQHhhHhhhhhhH")
 SCAN_HEADER_SIZE = SCAN_HEADER.size  # 44
@@ -331,3 +331,20 @@ def make_scan_body(*, scan_number: int, layer: np.ndarray, angle_ticks: np.ndarr
     header = SCAN_HEADER.pack(scan_number, status, sync_phase_offset, start_ntp, end_ntp, ticks_per_rotation,
                               first, last, n, *mounting, scan_flags)
     return header + records.tobytes()
+
+
+_warm = False
+
+
+def warm_up() -> None:
+    """Compile (or load from the cache) the scan kernel now, not on the first scan of a live link.
+
+    It decodes a two-point scan through `decode_scan`, so the kernel gets exactly the argument types real
+    bodies give it. The first call in a process costs about a second without a numba cache; later calls nothing.
+    """
+    global _warm
+    if _warm:
+        return
+    decode_scan(make_scan_body(scan_number=0, layer=np.array([0, 1]), angle_ticks=np.array([100, -100]),
+                               distance_cm=np.array([1000, 2000])))
+    _warm = True

@@ -4,6 +4,8 @@ A driver subclasses `SensorLink` and fills in three hooks; the base owns the soc
 state machine, and never parses a byte itself (the codecs are sans-IO):
 
     class MyClient(SensorLink[MyScan]):
+        def warm_up(self) -> None:                         # called by the constructor: compile numba kernels
+            my_codec.warm_up()
         def reset(self) -> None:                           # a new connection: fresh framer/codec state
             self.framer = MyFramer()
         async def configure(self, conn: Connection) -> None:   # the start-up exchange
@@ -141,9 +143,24 @@ class Connection:
             raise LinkClosed("the device closed the connection")
         return data, self.clock.monotonic_ns()
 
+    async def receive_by(self, deadline_ns: int, request_timeout_s: float, what: str) -> tuple[bytes, int]:
+        """The next chunk before `deadline_ns` (monotonic) of a request allowed `request_timeout_s` in all.
+
+        For a request answered over several reads: the LinkTimeout names the request's own timeout, not the
+        few milliseconds that were left when the last read began.
+        """
+        remaining_s = (deadline_ns - self.clock.monotonic_ns()) / 1e9
+        try:
+            if remaining_s <= 0:
+                raise LinkTimeout(what)
+            return await self.receive(remaining_s, what)
+        except LinkTimeout:
+            raise LinkTimeout(f"{what}: no reply within {request_timeout_s:g} s") from None
+
 
 class SensorLink(Generic[ScanT]):
-    """Reconnecting TCP client base. Subclasses implement `reset`, `configure` and `feed` (see module doc)."""
+    """Reconnecting TCP client base. Subclasses implement `reset`, `configure` and `feed`, and `warm_up` if their
+    decoder has numba kernels (see module doc)."""
 
     def __init__(self, host: str, port: int, *, name: str = "sick", clock: Clock | None = None,
                  on_scan: Callable[[ReceivedScan[ScanT]], None] | None = None,
@@ -175,8 +192,17 @@ class SensorLink(Generic[ScanT]):
         self._last_scan_ns = 0
         self._session_scans = 0
         self._drop: tuple[LinkState, str] | None = None  # why this side ended the connection
+        self.warm_up()
 
     # ----------------------------------------------------------------------------------- subclass hooks
+    def warm_up(self) -> None:
+        """Compile (or load from the cache) the decoder's numba kernels; the constructor calls it.
+
+        Without it a cold cache compiles on the first scan, on the event loop: that scan takes a second or more,
+        every other link on the loop stalls meanwhile and may be declared stale. Drivers with kernels override
+        this with their module's once-per-process `warm_up()`.
+        """
+
     def reset(self) -> None:
         """A new connection starts: drop all codec state of the previous one."""
 

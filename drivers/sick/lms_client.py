@@ -26,12 +26,13 @@ from collections import deque
 from collections.abc import Callable
 from typing import Any
 
-from daemon.clock import Clock
+from daemon.clock import Clock, seconds_to_ns
 from drivers.sick import cola_telegrams as T
+from drivers.sick import lms_scan
 from drivers.sick.cola import Framing, make_framer
 from drivers.sick.errors import DeviceError, SickProtocolError
-from drivers.sick.link import Connection, LinkTimeout, SensorLink
-from drivers.sick.lms_scan import LmsScan, warm_up
+from drivers.sick.link import Connection, SensorLink
+from drivers.sick.lms_scan import LmsScan
 from drivers.sick.timesync import DeviceClockMapper
 
 log = logging.getLogger(__name__)
@@ -76,7 +77,6 @@ class LmsClient(SensorLink[LmsScan]):
             raise ValueError(f"framing {framing!r}: expected 'cola-a' or 'cola-b'")
         super().__init__(host, port or (2111 if framing == "cola-a" else 2112), name=name, clock=clock,
                          on_scan=on_scan, on_state=on_state, **link_options)
-        warm_up()  # compile the decoder now: a first scan that takes a second would look like a stale link
         self.framing: Framing = framing
         self.on_message = on_message
         self.min_range_m = min_range_m
@@ -108,6 +108,9 @@ class LmsClient(SensorLink[LmsScan]):
                    silence_timeout_s=sensor.silence_timeout_s, **kwargs)
 
     # ------------------------------------------------------------------------------------- link hooks
+    def warm_up(self) -> None:
+        lms_scan.warm_up()
+
     def reset(self) -> None:
         self.framer.reset()
         self._pending.clear()
@@ -210,23 +213,20 @@ class LmsClient(SensorLink[LmsScan]):
         """Send `request`, return the first reply of type `expected` with the same name; sFA -> DeviceError."""
         await conn.send(T.encode_telegram(request, self.framing))
         name = request.telegram_name
-        deadline = self.clock.monotonic_ns() + int(self.request_timeout_s * 1e9)
+        what = f"{step} ({request.command} {name})"
+        deadline = self.clock.monotonic_ns() + seconds_to_ns(self.request_timeout_s)
         while True:
             while self._pending:
                 message, _ = self._pending.popleft()
                 if isinstance(message, T.ErrorReply):
-                    raise DeviceError(f"{step} ({request.command} {name}): sFA {message.code:X}, "
-                                      f"{message.description}")
+                    raise DeviceError(f"{what}: sFA {message.code:X}, {message.description}")
                 if isinstance(message, expected) and getattr(message, "telegram_name", name) == name:
                     return message
                 if isinstance(message, T.RawTelegram) and self.on_message is not None:
                     self.on_message(message)  # unsolicited telegrams are passed on even during start-up
                 else:
                     log.debug("%s: ignoring %s during start-up", self.name, type(message).__name__)
-            remaining = (deadline - self.clock.monotonic_ns()) / 1e9
-            if remaining <= 0:
-                raise LinkTimeout(f"{step} ({request.command} {name}): no reply within {self.request_timeout_s:g} s")
-            data, recv_ns = await conn.receive(remaining, f"{step} ({request.command} {name})")
+            data, recv_ns = await conn.receive_by(deadline, self.request_timeout_s, what)
             self._pump(data, recv_ns)
 
     async def _wait_ready(self, conn: Connection) -> None:

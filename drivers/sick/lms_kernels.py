@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from planner.jit import njit
+from daemon.jit import njit
 
 KIND_HEX = 0
 KIND_DECIMAL = 1

@@ -98,7 +98,8 @@ def missing_requirements() -> list[str]:
 
 def _paths_to_keep(cwd: Path) -> list[Path]:
     """Host paths the command needs; under /tmp they must stay visible through the guest's tmpfs /tmp."""
-    paths = {cwd, Path(sys.prefix), Path(sys.base_prefix), Path(sys.executable).resolve().parent.parent}
+    repo = Path(__file__).resolve().parents[2]
+    paths = {cwd, repo, Path(sys.prefix), Path(sys.base_prefix), Path(sys.executable).resolve().parent.parent}
     if (cwd.parent / "shared").is_dir():
         paths.add(cwd.parent / "shared")
     return sorted(p.resolve() for p in paths)

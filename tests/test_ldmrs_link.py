@@ -4,12 +4,13 @@ from __future__ import annotations
 
 import asyncio
 import time
-from collections.abc import AsyncIterator, Callable
+from collections.abc import AsyncIterator
 from dataclasses import dataclass, field
 
 import numpy as np
 import pytest
 from conftest import shared_file
+from sick_link_support import check_quick_recovery_after_stall, wait_until
 
 from drivers.sick import ldmrs as L
 from drivers.sick.ldmrs_client import LdmrsClient
@@ -29,16 +30,6 @@ class Recorder:
 
     def scans_after(self, t_ns: int) -> list[ReceivedScan[L.LdmrsScan]]:
         return [s for s in self.scans if s.recv_ns > t_ns]
-
-
-async def wait_until(predicate: Callable[[], bool], timeout_s: float, what: str) -> float:
-    """Poll until `predicate()`; returns the seconds it took, fails the test after `timeout_s`."""
-    start = time.monotonic()
-    while not predicate():
-        if time.monotonic() - start > timeout_s:
-            pytest.fail(f"{what}: not within {timeout_s} s")
-        await asyncio.sleep(0.01)
-    return time.monotonic() - start
 
 
 @pytest.fixture(scope="module", autouse=True)
@@ -289,7 +280,7 @@ async def test_get_status_is_not_resent_when_retry_is_off() -> None:
 
 async def test_streams_again_soon_after_a_stall_without_waiting_out_a_request_timeout() -> None:
     """The link reconnects while the device is still hung: the retried GetStatus is answered as soon as it
-    recovers. A long request timeout (3 s) makes waiting it out obvious; the margin to the bound is > 1 s."""
+    recovers."""
     emulator = LdmrsEmulator(SyntheticScans())
     port = await emulator.start()
     record = Recorder()
@@ -297,20 +288,9 @@ async def test_streams_again_soon_after_a_stall_without_waiting_out_a_request_ti
                          request_timeout_s=3.0)
     client.start()
     try:
-        await wait_until(lambda: len(record.scans) >= 2, 3.0, "first scans")
-        stall_start = time.monotonic_ns()
-        emulator.stall(1.0)
-        commands_before = len(emulator.commands_received)
-        await wait_until(lambda: client.state is LinkState.STALE, 2.0, "stale")
-        stall_end = stall_start + 1_000_000_000
-        await asyncio.sleep(max(0.0, (stall_end - time.monotonic_ns()) / 1e9))
-        took = await wait_until(lambda: bool(record.scans_after(stall_end)), 3.0, "streaming after the stall")
-        assert took < 1.4
-        after = [s.state for s in record.states if s.at_ns > stall_start]
-        assert LinkState.ERROR not in after  # recovered on the first new connection, no timeout
-        assert after[-3:] == [LinkState.CONNECTING, LinkState.CONFIGURING, LinkState.STREAMING]
-        probes = [c for c in emulator.commands_received[commands_before:] if isinstance(c, L.GetStatus)]
-        assert len(probes) >= 2  # asked while hung, asked again
+        await check_quick_recovery_after_stall(
+            emulator, client, record.scans, record.states,
+            lambda: sum(isinstance(c, L.GetStatus) for c in emulator.commands_received))
     finally:
         await client.stop()
         await emulator.stop()

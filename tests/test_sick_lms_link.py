@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from sick_link_support import check_quick_recovery_after_stall
 
 from daemon.clock import SystemClock
 from drivers.sick.cola_telegrams import encode_telegram
@@ -162,6 +163,34 @@ async def test_stall_is_detected_as_stale_and_recovers(emulator: LmsEmulator) ->
         await wait_for(lambda: len(rec.scans) > n, 2.0, "streaming after the stall")
     finally:
         await client.stop()
+
+
+async def test_streams_again_soon_after_a_stall_without_waiting_out_the_login_timeout(
+        emulator: LmsEmulator) -> None:
+    """The link reconnects while the device is still hung: the retried SetAccessMode is answered as soon as it
+    recovers."""
+    rec = Recorder()
+    client = make_client(emulator, rec, request_timeout_s=3.0)
+    client.start()
+    try:
+        await check_quick_recovery_after_stall(
+            emulator, client, rec.scans, rec.states,
+            lambda: emulator.requests.count(("sMN", "SetAccessMode")))
+    finally:
+        await client.stop()
+
+
+async def test_login_is_not_resent_when_retry_is_off(emulator: LmsEmulator) -> None:
+    rec = Recorder()
+    emulator.stall(5.0)
+    client = make_client(emulator, rec, request_timeout_s=0.4, login_retry_s=None)
+    client.start()
+    try:
+        await wait_for(lambda: LinkState.ERROR in rec.state_names(), 3.0, "the timeout")
+    finally:
+        await client.stop()
+    error = next(s for s in rec.states if s.state is LinkState.ERROR)
+    assert error.reason == "log in (sMN SetAccessMode): no reply within 0.4 s"
 
 
 async def test_garbage_and_truncated_telegrams_are_survived(emulator: LmsEmulator) -> None:

@@ -15,6 +15,7 @@ from collections import Counter
 from typing import Any
 
 from drivers.sick.errors import SickProtocolError
+from drivers.sick.framing import decoded_frames
 
 COLA_B_MARKER = b"\x02\x02\x02\x02"
 LDMRS_MAGIC = b"\xaf\xfe\xc0\xc2"
@@ -71,20 +72,10 @@ class StreamDecoder:
     def feed(self, data: bytes, time_s: float | None = None) -> list[dict[str, Any]]:
         self._framer.feed(data)
         records = []
-        while True:
-            try:
-                frame = self._framer.next_frame()
-            except SickProtocolError as exc:
-                records.append(self._error(exc, time_s))
-                continue
-            if frame is None:
-                return records
-            try:
-                record = self._decode(frame)
-            except SickProtocolError as exc:
-                records.append(self._error(exc, time_s))
-                continue
+        for _, record in decoded_frames(self._framer, self._decode,
+                                        lambda exc, frame: records.append(self._error(exc, time_s))):
             records.append(self._wrap(record, time_s))
+        return records
 
     def finish(self) -> list[dict[str, Any]]:
         """Records for what is left at the end of the stream (an incomplete last telegram)."""

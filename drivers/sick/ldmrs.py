@@ -35,6 +35,7 @@ from __future__ import annotations
 from typing import Union
 
 from drivers.sick.errors import DecodeError, FramingError, SickProtocolError
+from drivers.sick.framing import decoded_frames
 from drivers.sick.ldmrs_framing import (DATA_TYPE_COMMAND, DATA_TYPE_ERROR, DATA_TYPE_NAMES, DATA_TYPE_OBJECTS,
                                         DATA_TYPE_REPLY, DATA_TYPE_SCAN, DATA_TYPE_SENSOR_INFO,
                                         DATA_TYPE_VEHICLE_STATE, HEADER_SIZE, MAGIC, MAX_BODY_SIZE, LdmrsFrame,
@@ -84,20 +85,9 @@ def decode_stream(data: bytes, **options: object) -> tuple[list[tuple[LdmrsFrame
     """Frame and decode a whole byte string; returns the (frame, message) pairs and the errors met on the way."""
     framer = LdmrsFramer()
     framer.feed(data)
-    messages: list[tuple[LdmrsFrame, LdmrsMessage]] = []
     errors: list[SickProtocolError] = []
-    while True:
-        try:
-            frame = framer.next_frame()
-        except FramingError as exc:
-            errors.append(exc)
-            continue
-        if frame is None:
-            break
-        try:
-            messages.append((frame, decode_message(frame, **options)))  # type: ignore[arg-type]
-        except DecodeError as exc:
-            errors.append(exc)
+    messages = list(decoded_frames(framer, lambda frame: decode_message(frame, **options),  # type: ignore[arg-type]
+                                   lambda exc, frame: errors.append(exc)))
     return messages, errors
 
 

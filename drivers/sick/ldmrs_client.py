@@ -30,11 +30,12 @@ from collections import deque
 from collections.abc import Callable
 from typing import Any
 
-from daemon.clock import Clock, seconds_to_ns
+from daemon.clock import Clock
 from drivers.sick import ldmrs as L
 from drivers.sick import ldmrs_scan
 from drivers.sick.errors import DeviceError, SickProtocolError
-from drivers.sick.link import Connection, LinkTimeout, SensorLink
+from drivers.sick.framing import decoded_frames
+from drivers.sick.link import Connection, SensorLink
 from drivers.sick.timesync import DeviceClockMapper
 
 log = logging.getLogger(__name__)
@@ -132,22 +133,20 @@ class LdmrsClient(SensorLink[L.LdmrsScan]):
     def _pump(self, data: bytes, recv_ns: int) -> None:
         """Feed bytes to the framer and queue every decoded message (bad ones are logged and skipped)."""
         self.framer.feed(data)
-        while True:
-            try:
-                frame = self.framer.next_frame()
-                if frame is None:
-                    return
-                # The header time is when the device sent the message: the stamp nearest the arrival. Only
-                # measurement messages are used: replies are not documented to carry the device time.
-                if frame.data_type in _TIMED_TYPES and frame.ntp:
-                    self.clock_mapper.observe(frame.time_s, recv_ns)
-                message = L.decode_message(frame, min_range_m=self.min_range_m, max_range_m=self.max_range_m,
-                                           reject_damaged=self.reject_damaged)
-            except SickProtocolError as exc:
-                self.decode_errors += 1
-                log.warning("%s: skipped a bad message: %s", self.name, exc)
-                continue
+        for frame, message in decoded_frames(self.framer, lambda f: self._decode(f, recv_ns), self._bad_message):
             self._pending.append((frame, message, recv_ns))
+
+    def _decode(self, frame: L.LdmrsFrame, recv_ns: int) -> L.LdmrsMessage:
+        # The header time is when the device sent the message: the stamp nearest the arrival. Only
+        # measurement messages are used: replies are not documented to carry the device time.
+        if frame.data_type in _TIMED_TYPES and frame.ntp:
+            self.clock_mapper.observe(frame.time_s, recv_ns)
+        return L.decode_message(frame, min_range_m=self.min_range_m, max_range_m=self.max_range_m,
+                                reject_damaged=self.reject_damaged)
+
+    def _bad_message(self, exc: SickProtocolError, frame: L.LdmrsFrame | None) -> None:
+        self.decode_errors += 1
+        log.warning("%s: skipped a bad message: %s", self.name, exc)
 
     def _handle(self, frame: L.LdmrsFrame, message: L.LdmrsMessage, recv_ns: int) -> None:
         if isinstance(message, L.LdmrsScan):
@@ -204,31 +203,12 @@ class LdmrsClient(SensorLink[L.LdmrsScan]):
         With `resend_s` the command is sent again every `resend_s` until a reply comes (only for commands that
         are safe to repeat); the whole exchange is still limited to `request_timeout_s`.
         """
-        request = L.encode_message(command)
         what = f"{step} ({command.name})"
-        await conn.send(request)
-        now = self.clock.monotonic_ns()
-        deadline = now + seconds_to_ns(self.request_timeout_s)
-        period_ns = None if resend_s is None else seconds_to_ns(resend_s)
-        resend_at = deadline if period_ns is None else now + period_ns
-        while True:
-            reply = self._take_reply(command.command_id, step)
-            if reply is not None:
-                if reply.failed:
-                    reason = f"{what}: the device answered with a failure (0x{0x8000 | reply.command_id:04X})"
-                    if required:
-                        raise DeviceError(reason)
-                    log.info("%s: %s", self.name, reason)
-                return reply
-            now = self.clock.monotonic_ns()
-            if period_ns is not None and resend_at <= now < deadline:
-                log.debug("%s: %s: no reply yet, asking again", self.name, what)
-                await conn.send(request)
-                resend_at = now + period_ns
-            try:
-                data, recv_ns = await conn.receive_by(min(deadline, resend_at), self.request_timeout_s, what)
-            except LinkTimeout:
-                if self.clock.monotonic_ns() >= deadline:
-                    raise
-                continue  # time to ask again
-            self._pump(data, recv_ns)
+        reply = await conn.request(L.encode_message(command), lambda: self._take_reply(command.command_id, step),
+                                   self._pump, self.request_timeout_s, what, resend_s)
+        if reply.failed:
+            reason = f"{what}: the device answered with a failure (0x{0x8000 | reply.command_id:04X})"
+            if required:
+                raise DeviceError(reason)
+            log.info("%s: %s", self.name, reason)
+        return reply

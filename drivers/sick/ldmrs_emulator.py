@@ -30,6 +30,7 @@ from daemon.clock import Clock
 from drivers.sick import ldmrs as L
 from drivers.sick.emulator import DeviceEmulator, ScanSource, Session
 from drivers.sick.errors import SickProtocolError
+from drivers.sick.framing import decoded_frames
 from drivers.sick.ldmrs_synthetic import SyntheticScans, restamp_scan_body
 
 log = logging.getLogger(__name__)
@@ -69,22 +70,22 @@ class LdmrsSession(Session):
     def receive(self, data: bytes) -> list[bytes]:
         self.framer.feed(data)
         replies: list[bytes] = []
-        while True:
-            try:
-                frame = self.framer.next_frame()
-                if frame is None:
-                    return replies
-                if frame.data_type != L.DATA_TYPE_COMMAND:
-                    log.debug("emulator: ignoring a %s message from the client", frame.type_name)
-                    continue
-                command = L.decode_command(frame.body)
-            except SickProtocolError as exc:
-                self.protocol_errors += 1
-                log.debug("emulator: bad message from the client: %s", exc)
-                continue
+        for _, command in decoded_frames(self.framer, self._decode, self._bad_message):
             reply = self.emu.answer(command)
             if reply is not None:
                 replies.append(self.emu.frame(reply))
+        return replies
+
+    @staticmethod
+    def _decode(frame: L.LdmrsFrame) -> L.LdmrsCommand | None:
+        if frame.data_type != L.DATA_TYPE_COMMAND:
+            log.debug("emulator: ignoring a %s message from the client", frame.type_name)
+            return None
+        return L.decode_command(frame.body)
+
+    def _bad_message(self, exc: SickProtocolError, frame: L.LdmrsFrame | None) -> None:
+        self.protocol_errors += 1
+        log.debug("emulator: bad message from the client: %s", exc)
 
     def next_stream_telegram(self) -> bytes | None:
         return self.emu.next_stream_bytes()

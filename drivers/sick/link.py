@@ -127,10 +127,12 @@ async def race_clock(clock: Clock, awaitable: Awaitable[R], timeout_s: float, wh
 class Connection:
     """One TCP connection as the start-up exchange sees it."""
 
-    def __init__(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter, clock: Clock) -> None:
+    def __init__(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter, clock: Clock,
+                 name: str = "sick") -> None:
         self.reader = reader
         self.writer = writer
         self.clock = clock
+        self.name = name
 
     async def send(self, data: bytes) -> None:
         self.writer.write(data)
@@ -156,6 +158,40 @@ class Connection:
             return await self.receive(remaining_s, what)
         except LinkTimeout:
             raise LinkTimeout(f"{what}: no reply within {request_timeout_s:g} s") from None
+
+
+    async def request(self, request: bytes, take_reply: Callable[[], R | None],
+                      on_data: Callable[[bytes, int], None], timeout_s: float, what: str,
+                      resend_s: float | None = None) -> R:
+        """Send `request`; return the first reply `take_reply()` finds once `on_data` has been fed the bytes.
+
+        `take_reply` looks through what the driver's codec has decoded so far (None: not there yet). With
+        `resend_s` the request is sent again every `resend_s` until a reply comes, within `timeout_s` in all:
+        after a stall the link reconnects while the device may still be hung, and the first request should be
+        answered as soon as it recovers, not a whole timeout later. Only for requests that are safe to repeat
+        (a late duplicate reply reaches the driver like any unsolicited message). LinkTimeout, LinkClosed.
+        """
+        await self.send(request)
+        now = self.clock.monotonic_ns()
+        deadline = now + seconds_to_ns(timeout_s)
+        period_ns = None if resend_s is None else seconds_to_ns(resend_s)
+        resend_at = deadline if period_ns is None else now + period_ns
+        while True:
+            reply = take_reply()
+            if reply is not None:
+                return reply
+            now = self.clock.monotonic_ns()
+            if period_ns is not None and resend_at <= now < deadline:
+                log.debug("%s: %s: no reply yet, asking again", self.name, what)
+                await self.send(request)
+                resend_at = now + period_ns
+            try:
+                data, recv_ns = await self.receive_by(min(deadline, resend_at), timeout_s, what)
+            except LinkTimeout:
+                if self.clock.monotonic_ns() >= deadline:
+                    raise
+                continue  # time to ask again
+            on_data(data, recv_ns)
 
 
 class SensorLink(Generic[ScanT]):
@@ -298,7 +334,7 @@ class SensorLink(Generic[ScanT]):
         self._writer = writer
         self._drop = None
         self._session_scans = 0
-        conn = Connection(reader, writer, self.clock)
+        conn = Connection(reader, writer, self.clock, self.name)
         watchdog: asyncio.Task[None] | None = None
         try:
             self._set_state(LinkState.CONFIGURING, "start-up exchange")

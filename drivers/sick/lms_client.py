@@ -2,7 +2,10 @@
 
 The start-up exchange follows the real one in `lms111_colab_20210302.json` (as SICK's sick_scan_xd does it):
 
-1. `sMN SetAccessMode 03 F4724744` -> `sAN SetAccessMode 1` (log in as authorised client)
+1. `sMN SetAccessMode 03 F4724744` -> `sAN SetAccessMode 1` (log in as authorised client). Sent again every
+   `login_retry_s` (0.2 s) until answered within `request_timeout_s`: after a stall the link reconnects while
+   the device may still be hung, and the log-in should succeed as soon as it recovers, not a whole timeout
+   later. Logging in again is harmless; a late duplicate `sAN SetAccessMode` is ignored.
 2. `sRN LMPscancfg`; if `scan_frequency_hz` is set and differs: `sMN mLMPsetscancfg` (50 Hz at 0.5 deg or
    25 Hz at 0.25 deg) -> `sAN mLMPsetscancfg 0 ...`
 3. `sWN LMPoutputRange 1 <res> -450000 2250000` (the whole 270 deg) -> `sWA`, read back with `sRN`
@@ -26,11 +29,12 @@ from collections import deque
 from collections.abc import Callable
 from typing import Any
 
-from daemon.clock import Clock, seconds_to_ns
+from daemon.clock import Clock
 from drivers.sick import cola_telegrams as T
 from drivers.sick import lms_scan
-from drivers.sick.cola import Framing, make_framer
+from drivers.sick.cola import Frame, Framing, make_framer
 from drivers.sick.errors import DeviceError, SickProtocolError
+from drivers.sick.framing import decoded_frames
 from drivers.sick.link import Connection, SensorLink
 from drivers.sick.lms_scan import LmsScan
 from drivers.sick.timesync import DeviceClockMapper
@@ -69,12 +73,14 @@ class LmsClient(SensorLink[LmsScan]):
                  on_scan: Callable[[Any], None] | None = None, on_state: Callable[[Any], None] | None = None,
                  on_message: Callable[[T.Message], None] | None = None,
                  min_range_m: float = 0.5, max_range_m: float = 50.0, scan_frequency_hz: float | None = None,
-                 rssi: bool = False, request_timeout_s: float = 1.0, ready_timeout_s: float = 30.0,
-                 ready_poll_s: float = 0.2, **link_options: Any) -> None:
+                 rssi: bool = False, request_timeout_s: float = 1.0, login_retry_s: float | None = 0.2,
+                 ready_timeout_s: float = 30.0, ready_poll_s: float = 0.2, **link_options: Any) -> None:
         if scan_frequency_hz is not None and round(scan_frequency_hz * 100) not in _RESOLUTION_FOR_FREQUENCY:
             raise ValueError(f"scan frequency {scan_frequency_hz} Hz: an LMS1xx offers 25 or 50 Hz")
         if framing not in ("cola-a", "cola-b"):
             raise ValueError(f"framing {framing!r}: expected 'cola-a' or 'cola-b'")
+        if request_timeout_s <= 0 or (login_retry_s is not None and login_retry_s <= 0):
+            raise ValueError("request_timeout_s and login_retry_s must be positive (login_retry_s None: no retry)")
         super().__init__(host, port or (2111 if framing == "cola-a" else 2112), name=name, clock=clock,
                          on_scan=on_scan, on_state=on_state, **link_options)
         self.framing: Framing = framing
@@ -84,6 +90,8 @@ class LmsClient(SensorLink[LmsScan]):
         self.scan_frequency_hz = scan_frequency_hz
         self.rssi = rssi
         self.request_timeout_s = request_timeout_s
+        self.login_retry_s = login_retry_s
+        """SetAccessMode, the first request of a connection, is resent this often until answered (None: never)."""
         self.ready_timeout_s = ready_timeout_s
         self.ready_poll_s = ready_poll_s
         self.framer = make_framer(framing)
@@ -119,7 +127,8 @@ class LmsClient(SensorLink[LmsScan]):
         self._tx_time.reset()
 
     async def configure(self, conn: Connection) -> None:
-        reply = await self._request(conn, T.SetAccessMode(3, 0xF4724744), T.MethodReply, "log in")
+        reply = await self._request(conn, T.SetAccessMode(3, 0xF4724744), T.MethodReply, "log in",
+                                    resend_s=self.login_retry_s)
         if not reply.ok:
             raise DeviceError("log in: the device refused access level 3 (sAN SetAccessMode 0)")
         self.scan_config = await self._request(conn, T.ReadRequest("LMPscancfg"), T.ScanConfig, "read scan config")
@@ -172,21 +181,16 @@ class LmsClient(SensorLink[LmsScan]):
     def _pump(self, data: bytes, recv_ns: int) -> None:
         """Feed bytes to the framer and queue every decoded message (bad telegrams are logged, skipped)."""
         self.framer.feed(data)
-        while True:
-            try:
-                frame = self.framer.next_frame()
-                if frame is None:
-                    return
-                message = T.decode_telegram(frame.payload, self.framing, min_range_m=self.min_range_m,
-                                            max_range_m=self.max_range_m)
-            except SickProtocolError as exc:
-                self.decode_errors += 1
-                self._warn_bad_telegram(exc)
-                continue
+        for _, message in decoded_frames(self.framer, self._decode, self._bad_telegram):
             self._pending.append((message, recv_ns))
 
-    def _warn_bad_telegram(self, exc: SickProtocolError) -> None:
-        """Log bad telegrams at most once a second (a junk flood must not flood the log), with the count."""
+    def _decode(self, frame: Frame) -> T.Message:
+        return T.decode_telegram(frame.payload, self.framing, min_range_m=self.min_range_m,
+                                 max_range_m=self.max_range_m)
+
+    def _bad_telegram(self, exc: SickProtocolError, frame: Frame | None) -> None:
+        """Count bad telegrams; log them at most once a second (a junk flood must not flood the log)."""
+        self.decode_errors += 1
         now = self.clock.monotonic_ns()
         if now - self._last_warning_ns >= 1_000_000_000:
             extra = f" ({self._suppressed} more since the last report)" if self._suppressed else ""
@@ -209,25 +213,32 @@ class LmsClient(SensorLink[LmsScan]):
         elif self.on_message is not None:
             self.on_message(message)
 
-    async def _request(self, conn: Connection, request: T.Telegram, expected: type[Any], step: str) -> Any:
-        """Send `request`, return the first reply of type `expected` with the same name; sFA -> DeviceError."""
-        await conn.send(T.encode_telegram(request, self.framing))
+    async def _request(self, conn: Connection, request: T.Telegram, expected: type[Any], step: str,
+                       resend_s: float | None = None) -> Any:
+        """Send `request`, return the first reply of type `expected` with the same name; sFA -> DeviceError.
+
+        With `resend_s` the request is sent again every `resend_s` until answered (only for requests that are
+        safe to repeat), all within `request_timeout_s`.
+        """
         name = request.telegram_name
         what = f"{step} ({request.command} {name})"
-        deadline = self.clock.monotonic_ns() + seconds_to_ns(self.request_timeout_s)
-        while True:
-            while self._pending:
-                message, _ = self._pending.popleft()
-                if isinstance(message, T.ErrorReply):
-                    raise DeviceError(f"{what}: sFA {message.code:X}, {message.description}")
-                if isinstance(message, expected) and getattr(message, "telegram_name", name) == name:
-                    return message
-                if isinstance(message, T.RawTelegram) and self.on_message is not None:
-                    self.on_message(message)  # unsolicited telegrams are passed on even during start-up
-                else:
-                    log.debug("%s: ignoring %s during start-up", self.name, type(message).__name__)
-            data, recv_ns = await conn.receive_by(deadline, self.request_timeout_s, what)
-            self._pump(data, recv_ns)
+        return await conn.request(T.encode_telegram(request, self.framing),
+                                  lambda: self._take_reply(expected, name, what), self._pump,
+                                  self.request_timeout_s, what, resend_s)
+
+    def _take_reply(self, expected: type[Any], name: str, what: str) -> Any:
+        """The first queued reply of type `expected` named `name`, or None; other telegrams are passed on."""
+        while self._pending:
+            message, _ = self._pending.popleft()
+            if isinstance(message, T.ErrorReply):
+                raise DeviceError(f"{what}: sFA {message.code:X}, {message.description}")
+            if isinstance(message, expected) and getattr(message, "telegram_name", name) == name:
+                return message
+            if isinstance(message, T.RawTelegram) and self.on_message is not None:
+                self.on_message(message)  # unsolicited telegrams are passed on even during start-up
+            else:
+                log.debug("%s: ignoring %s during start-up", self.name, type(message).__name__)
+        return None
 
     async def _wait_ready(self, conn: Connection) -> None:
         deadline = self.clock.monotonic_ns() + int(self.ready_timeout_s * 1e9)

@@ -26,9 +26,10 @@ import numpy as np
 
 from daemon.clock import Clock
 from drivers.sick import cola_telegrams as T
-from drivers.sick.cola import Framing, make_framer
+from drivers.sick.cola import Frame, Framing, make_framer
 from drivers.sick.emulator import DeviceEmulator, ScanSource, Session
 from drivers.sick.errors import SickProtocolError
+from drivers.sick.framing import decoded_frames, ignore_errors
 from drivers.sick.lms_scan import Channel, LmsScan, ScanTelegram, ScanTime, make_scan_telegram
 
 log = logging.getLogger(__name__)
@@ -105,17 +106,8 @@ class CaptureScans:
         scans = []
         for chunk in chunks:
             framer.feed(chunk)
-            while True:
-                try:
-                    frame = framer.next_frame()
-                except SickProtocolError:
-                    continue
-                if frame is None:
-                    break
-                try:
-                    message = T.decode_telegram(frame.payload, framing)
-                except SickProtocolError:
-                    continue
+            for _, message in decoded_frames(framer, lambda f: T.decode_telegram(f.payload, framing),
+                                             ignore_errors):
                 if isinstance(message, LmsScan):
                     scans.append(message.telegram)
         return cls(scans, loop)
@@ -143,25 +135,21 @@ class LmsSession(Session):
     def receive(self, data: bytes) -> list[bytes]:
         self.framer.feed(data)
         replies: list[bytes] = []
-        while True:
-            try:
-                frame = self.framer.next_frame()
-            except SickProtocolError as exc:
-                self.protocol_errors += 1
-                log.debug("emulator: bad framing from the client: %s", exc)
-                continue
+
+        def bad_request(exc: SickProtocolError, frame: Frame | None) -> None:
+            self.protocol_errors += 1
             if frame is None:
-                return replies
-            try:
-                message = T.decode_telegram(frame.payload, self.framing)
-            except SickProtocolError as exc:
-                self.protocol_errors += 1
-                log.debug("emulator: undecodable request %r: %s", frame.payload[:40], exc)
-                replies.append(self._reply(T.ErrorReply(code=5)))
-                continue
+                log.debug("emulator: bad framing from the client: %s", exc)
+                return
+            log.debug("emulator: undecodable request %r: %s", frame.payload[:40], exc)
+            replies.append(self._reply(T.ErrorReply(code=5)))
+
+        for _, message in decoded_frames(self.framer, lambda f: T.decode_telegram(f.payload, self.framing),
+                                         bad_request):
             reply = self.answer(message)
             if reply is not None:
                 replies.append(reply)
+        return replies
 
     def answer(self, m: T.Message) -> bytes | None:
         emu = self.emu

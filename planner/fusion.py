@@ -126,6 +126,8 @@ def _fuse_polar(ranges, angles, valid, params, sensor_id, trig, obs_xy, obs_src,
     cursor[1] = n_ray
 
 
+# The ray/obstacle bookkeeping at the end of both kernels is written out in each on purpose: an out-of-line
+# njit helper returning the two counters cost about 50 us per cycle (measured with bench/planner.py).
 @njit
 def _fuse_points(xyz, flags, valid, drop_mask, params, sensor_id, obs_xy, obs_src, ray_xy, ray_src,
                  ray_reason, cursor, counts):  # pragma: no cover - compiled

@@ -258,12 +258,19 @@ def test_decode_streams_a_large_capture(tmp_path: Path, capsys: pytest.CaptureFi
     path.write_bytes(telegram * 10)
     assert main(["decode", str(path), "--summary-only"]) == 0  # imports and kernels loaded: not counted below
     capsys.readouterr()
-    path.write_bytes(telegram * (24_000_000 // len(telegram)))
+    # The decode's working set (buffers, per-telegram summaries) has a constant part of a few MB: what shows
+    # whether it streams is how the peak grows with the file, traced at two sizes (tracing is slow: kept small).
+    peaks: dict[int, int] = {}
     codes: list[int] = []
-    peak = peak_bytes(lambda: codes.append(main(["decode", str(path), "--summary-only"])))
-    summary = json.loads(capsys.readouterr().out.splitlines()[-1])["summary"]
-    assert codes == [0] and summary["telegrams"] == 24_000_000 // len(telegram) and summary["errors"] == 0
-    assert peak < 8_000_000, f"{peak:,} bytes for a 24 MB capture"
+    for size in (1_000_000, 4_000_000):
+        count = size // len(telegram)
+        path.write_bytes(telegram * count)
+        peaks[size] = peak_bytes(lambda: codes.append(main(["decode", str(path), "--summary-only"])))
+        summary = json.loads(capsys.readouterr().out.splitlines()[-1])["summary"]
+        assert codes[-1] == 0 and summary["telegrams"] == count and summary["errors"] == 0
+    growth = peaks[4_000_000] - peaks[1_000_000]
+    assert growth < 3_000_000 // 4, f"peak grew {growth:,} bytes for 3,000,000 more bytes of capture ({peaks}): " \
+                                   "it is not streamed"
 
 
 @pytest.mark.parametrize(("flag", "value"), [("--min-range", "nan"), ("--max-range", "inf"),

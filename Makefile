@@ -22,13 +22,14 @@ demo: $(STAMP)
 	$(BIN)/atlascar2 demo --config config/loopback.yaml --seconds 20
 
 # Static checks first (seconds), then the suite: ruff, mypy and the import contracts of docs/architecture.md.
-# -X faulthandler (and PYTHONFAULTHANDLER for the processes tests start): a native crash, even at exit,
-# prints the Python stack of every thread instead of a bare "Segmentation fault".
+# tests/run_lanes.py runs the qemu VM tests in a second pytest process beside the rest (2 cores, half the wall
+# time); with PYTEST_ARGS it is one plain pytest. Both run under -X faulthandler (and PYTHONFAULTHANDLER for the
+# processes tests start): a native crash, even at exit, prints every thread's Python stack.
 test: $(STAMP)
 	$(BIN)/ruff check daemon drivers planner sim fuzz
 	$(BIN)/mypy
 	$(BIN)/lint-imports
-	PYTHONFAULTHANDLER=1 $(BIN)/python -X faulthandler -m pytest $(PYTEST_ARGS)
+	$(BIN)/python tests/run_lanes.py $(PYTEST_ARGS)
 
 bench: $(STAMP)
 	@for script in bench/*.py; do echo "== $$script"; $(BIN)/python $$script || exit 1; done

@@ -32,10 +32,23 @@ class JsonLinesFormatter(logging.Formatter):
         return json.dumps(entry, default=str)
 
 
+class _CurrentStderrHandler(logging.StreamHandler):
+    """Writes to `sys.stderr` as it is when each record is emitted, not as it was when logging was set up: a
+    stderr replaced later (a test's capture, a redirection) is followed, and a closed one is never written."""
+
+    @property
+    def stream(self) -> TextIO:
+        return sys.stderr
+
+    @stream.setter
+    def stream(self, _value: object) -> None:
+        pass
+
+
 def configure_logging(level: str = "INFO", fmt: str = "text", *, timestamps: bool = False,
                       stream: TextIO | None = None) -> None:
-    """Replace the root logger's handlers with one stderr handler in the chosen format."""
-    handler = logging.StreamHandler(stream or sys.stderr)
+    """Replace the root logger's handlers with one handler in the chosen format, on `stream` or stderr."""
+    handler = logging.StreamHandler(stream) if stream is not None else _CurrentStderrHandler()
     if fmt == "json":
         handler.setFormatter(JsonLinesFormatter())
     elif fmt == "text":

@@ -86,6 +86,12 @@ class Navigator:
         self.health.scan(received.sensor, received.recv_ns)
         return received.sensor == self.trigger
 
+    @property
+    def trigger_pending(self) -> bool:
+        """A trigger scan has arrived that no cycle has planned on yet."""
+        box = self.mailboxes.get(self.trigger) if self.trigger else None
+        return box is not None and box.fresh
+
     # -------------------------------------------------------------------------------------------- cycles
     def step(self, now_ns: int, wall_ns: int, vehicle: VehicleState, trigger: str = "timer") -> Outputs:
         """One cycle: what to publish, the decision first (`cycle`, then `decide`, then `warn`)."""

@@ -248,7 +248,10 @@ class NavDaemon:
                 triggered = False
             self._trigger.clear()
             if triggered:
-                self._cycle(self.nav.trigger or "timer")
+                # A newer trigger scan may have run its own cycle inline since the coalesced one set the event:
+                # a second cycle now would publish a second decision for that scan.
+                if self.nav.trigger_pending:
+                    self._cycle(self.nav.trigger or "timer")
             elif self.clock.monotonic_ns() - self._cycle_started_ns >= fallback_ns:
                 self._cycle("timer")
             self.publish(self.nav.tick(self.clock.monotonic_ns(), self.clock.wall_ns()))

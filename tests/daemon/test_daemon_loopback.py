@@ -147,23 +147,27 @@ async def test_a_stopped_lidar_gives_degraded_decisions_then_full_ones_when_it_r
         emulator = car.rig.emulators["lms_right"]
         emulator.refuse_for(1.5)  # connections dropped, none accepted for 1.5 s
         stopped_ns = SystemClock().monotonic_ns()
-        await car.wait(lambda: any(d.status == "degraded" for d in car.of("decision")), 5.0, "degraded decisions")
-        await car.wait(lambda: any(d.status == "full" and d.stamp_ns > stopped_ns + 1.5 * NS_PER_S
-                                   for d in car.of("decision")), 15.0, "full decisions after the return")
+        await car.wait(lambda: any("lms_right" in d.sensors_left_out for d in car.of("decision")), 5.0,
+                       "decisions without lms_right")
+        await car.wait(lambda: any("lms_right" in d.sensors_used and d.stamp_ns > stopped_ns + 1.5 * NS_PER_S
+                                   for d in car.of("decision")), 15.0, "lms_right used again after its return")
         await car.wait(lambda: any(w.code == "sensor_degraded" for msg in car.of("warnings") for w in msg.active),
                        2.0, "the sensor_degraded warning")
     decisions = car.of("decision")
     after = [d for d in decisions if d.stamp_ns > stopped_ns]
-    first = next(d for d in after if d.status == "degraded")
+    # On a loaded machine another sensor's scan may now and then be late too: each decision is judged by what it
+    # says of lms_right, and a degraded one always names what it left out.
+    assert all(d.sensors_left_out for d in decisions if d.status == "degraded")
+    gone = next(i for i, d in enumerate(after) if "lms_right" in d.sensors_left_out)
+    first = after[gone]
     period_s = statistics.median((b.stamp_ns - a.stamp_ns) / NS_PER_S for a, b in itertools.pairwise(decisions[:20]))
     age = first.sensors_left_out["lms_right"]
     assert age is not None and limit < age <= limit + 2 * period_s + 0.01 * machine_slowdown()
-    degraded = [d for d in after if d.status == "degraded"]
-    assert all("lms_right" not in d.sensors_used and "lms_right" in d.sensors_left_out for d in degraded)
-    full_again = next(i for i, d in enumerate(after) if d.status == "full" and d.stamp_ns > first.stamp_ns)
-    assert all(d.status == "full" for d in after[full_again:])  # once back, it stays
-    # between the first degraded decision and the return, no decision claims the missing sensor
-    assert all(d.status == "degraded" for d in after if first.stamp_ns <= d.stamp_ns < after[full_again].stamp_ns)
+    back = next(i for i, d in enumerate(after) if i > gone and "lms_right" in d.sensors_used)
+    # from the first decision without it to its return, no decision claims the missing sensor or calls itself full
+    assert all(d.status == "degraded" and "lms_right" in d.sensors_left_out and "lms_right" not in d.sensors_used
+               for d in after[gone:back])
+    assert all("lms_right" in d.sensors_used for d in after[back:])  # once back, it stays
 
 
 async def test_stale_speed_stops_decisions_and_raises_the_warning_until_can_returns() -> None:

@@ -40,3 +40,14 @@ def test_json_lines_carry_extra_fields() -> None:
 def test_unknown_format_is_refused() -> None:
     with pytest.raises(ValueError, match="expected 'text' or 'json'"):
         configure_logging("INFO", "xml")
+
+
+def test_the_default_handler_follows_stderr_when_it_is_replaced(monkeypatch: pytest.MonkeyPatch) -> None:
+    first, second = io.StringIO(), io.StringIO()
+    monkeypatch.setattr("sys.stderr", first)
+    configure_logging("INFO", "text")
+    logging.getLogger("a").info("one")
+    first.close()  # e.g. the capture of the test that set logging up has ended
+    monkeypatch.setattr("sys.stderr", second)
+    logging.getLogger("a").info("two")
+    assert second.getvalue() == "INFO a: two\n"

@@ -13,6 +13,7 @@ import contextlib
 import itertools
 import socket
 import statistics
+from collections import Counter
 from collections.abc import AsyncIterator, Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -124,14 +125,16 @@ async def test_a_decision_arrives_on_zenoh_for_every_trigger_scan() -> None:
         await car.run_for(2.0)
         end = car.of("decision")[-1].stamp_ns - NS_PER_S // 5  # what is still in flight is not missing
     decisions = [d for d in car.of("decision") if d.trigger == "lms_left"]
-    by_scan = [d.trigger_recv_ns for d in decisions]
-    assert len(by_scan) == len(set(by_scan)), "two decisions from one trigger scan"
-    assert set(by_scan) <= set(car.triggers)
-    expected = [t for t in car.triggers if start <= t <= end]
-    assert len(expected) >= 50  # 2 s of a 50 Hz trigger
-    missing = set(expected) - set(by_scan)
+    # A scan is known by its receive time; two scans completed by one socket read share it (a loaded machine
+    # reads them together), so scans and decisions are counted per receive time: at most one decision each.
+    by_scan = Counter(d.trigger_recv_ns for d in decisions)
+    offered = Counter(car.triggers)
+    assert not by_scan - offered, f"decisions for scans never offered, or two from one scan: {by_scan - offered}"
+    expected = Counter(t for t in car.triggers if start <= t <= end)
+    assert expected.total() >= 50  # 2 s of a 50 Hz trigger
+    missing = (expected - by_scan).total()
     # a scan that arrives while a cycle runs is folded into the next one (latest wins): rare, and counted
-    assert len(missing) <= max(2, len(expected) // 20), f"{len(missing)} of {len(expected)} trigger scans"
+    assert missing <= max(2, expected.total() // 20), f"{missing} of {expected.total()} trigger scans"
     # on a loaded machine a late LD-MRS scan (12.5 Hz) may now and then leave a decision degraded: it says so
     full = [d for d in decisions if d.status == "full"]
     assert len(full) >= 0.9 * len(decisions)

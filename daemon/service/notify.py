@@ -6,7 +6,10 @@
 
 `NOTIFY_SOCKET` is a filesystem path or, starting with `@`, a Linux abstract socket name. `WATCHDOG_USEC`
 applies only when `WATCHDOG_PID` is unset or this process's pid. A failed send is logged once and never raised:
-a daemon must not die because its supervisor's socket went away.
+a daemon must not die because its supervisor's socket went away. Sends never block: the notifier is called on
+the event loop, and a datagram socket whose reader has fallen behind (its queue holds only
+`net.unix.max_dgram_qlen` datagrams, 10 by default) would otherwise stall every cycle; such a message is
+dropped and counted in `dropped` (a lost `WATCHDOG=1` is replaced by the next one, half a timeout later).
 """
 
 from __future__ import annotations
@@ -24,8 +27,11 @@ class Notifier:
         self.watchdog_usec = watchdog_usec
         self._socket: socket.socket | None = None
         self._warned = False
+        self.dropped = 0
+        """Messages not sent because the supervisor's socket queue was full."""
         if address:
-            self._socket = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM | socket.SOCK_CLOEXEC)
+            self._socket = socket.socket(socket.AF_UNIX,
+                                         socket.SOCK_DGRAM | socket.SOCK_CLOEXEC | socket.SOCK_NONBLOCK)
         self._target = ("\0" + address[1:]) if address and address.startswith("@") else address
 
     @classmethod
@@ -58,6 +64,12 @@ class Notifier:
         try:
             self._socket.sendto(text.encode(), self._target)
             return True
+        except BlockingIOError:
+            self.dropped += 1
+            if self.dropped == 1 or self.dropped % 100 == 0:
+                log.warning("systemd is not reading %s: %d notification(s) dropped so far", self.address,
+                            self.dropped)
+            return False
         except OSError as exc:
             if not self._warned:
                 log.warning("cannot notify systemd at %s: %s", self.address, exc)

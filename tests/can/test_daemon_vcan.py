@@ -46,7 +46,7 @@ def _config(tmp_path: Path, channel: str) -> tuple[Path, str]:
                         "probe_retry_s": 1.0}},
         "freshness": {"speed_s": limit, "steering_s": limit, "gear_s": limit},
         "zenoh": {"listen": [endpoint], "multicast_scouting": False},
-        "daemon": {"ready_timeout_s": START_TIMEOUT_S, "health_hz": 2.0},
+        "daemon": {"ready_timeout_s": min(START_TIMEOUT_S, 600.0), "health_hz": 2.0},  # the schema's maximum
     }
     path = tmp_path / "vcan.yaml"
     path.write_text(yaml.safe_dump(settings))

@@ -268,6 +268,10 @@ async def test_the_watchdog_is_fed_while_cycles_complete_and_not_when_they_stall
                 got.append((SystemClock().monotonic_ns(), sock.recv(4096).decode()))
         return [text for _, text in got]
 
+    # Read as systemd does, whenever a datagram is there: the socket queues only 10, and what does not fit is
+    # dropped by the daemon (READY=1 included), while the test is busy starting it up.
+    loop = asyncio.get_running_loop()
+    loop.add_reader(sock.fileno(), drain)
     config = private_config(stall_limit_s=0.3)
     notifier = Notifier(path, watchdog_usec=200_000)  # a ping every 0.1 s
     try:
@@ -295,4 +299,5 @@ async def test_the_watchdog_is_fed_while_cycles_complete_and_not_when_they_stall
             assert health and "planning stalled (test)" in health[0].components["planner"].reason
         assert any(t.startswith("STOPPING=1") for t in drain())
     finally:
+        loop.remove_reader(sock.fileno())
         sock.close()

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
 import socket
 from pathlib import Path
@@ -51,6 +52,27 @@ def test_abstract_socket_names_start_with_an_at_sign() -> None:
     try:
         assert notifier.notify(WATCHDOG=1)
         assert sock.recv(64) == b"WATCHDOG=1"
+    finally:
+        notifier.close()
+        sock.close()
+
+
+def test_a_supervisor_that_does_not_read_never_blocks_the_sender(tmp_path: Path) -> None:
+    path = str(tmp_path / "notify.sock")
+    sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    sock.bind(path)
+    notifier = Notifier(path)
+    try:
+        sent = [notifier.notify(WATCHDOG=1) for _ in range(200)]  # a blocking send would hang here at the queue's limit
+        queued = sent.count(True)
+        assert 0 < queued < 200 and notifier.dropped == 200 - queued and not any(sent[queued:])
+        sock.setblocking(False)
+        received = 0
+        with contextlib.suppress(BlockingIOError):
+            while sock.recv(64) == b"WATCHDOG=1":
+                received += 1
+        assert received == queued
+        assert notifier.notify(STATUS="reading again")  # once the queue has room, sends go through
     finally:
         notifier.close()
         sock.close()

@@ -117,7 +117,7 @@ async def test_sigterm_stops_the_daemon_within_2_s_with_exit_0_and_the_lidars_to
 
 
 _SESSION_EXIT = """
-import sys, time
+import json, sys, time
 from daemon.core.config.schema import Zenoh
 from daemon.commands.listener import Listener
 from daemon.runtime.messages import MinDist
@@ -127,17 +127,23 @@ api = ZenohApi(Zenoh(listen=(endpoint,)))
 api.open()
 listener = Listener([endpoint], "atlascar2")
 listener.open()
-time.sleep(0.2)
+# A sample published before the subscription has reached the publisher's session is not routed: wait for that
+# (one probe at a time) so that the count below is about delivery, not about start-up on a loaded machine.
+deadline = time.monotonic() + 10.0
+while not listener.poll(0.05) and time.monotonic() < deadline:
+    api.publish("min_dist_to_obstacles", MinDist(stamp_ns=0, wall_ns=0, seq=-1, min_dist_to_obstacles_m=1.0))
 got = []
 for seq in range(20):
     api.publish("min_dist_to_obstacles", MinDist(stamp_ns=seq, wall_ns=0, seq=seq, min_dist_to_obstacles_m=1.0))
     got += listener.poll(0.01)
-deadline = time.monotonic() + 2.0
-while len(got) < 20 and time.monotonic() < deadline:
+deadline = time.monotonic() + 5.0
+def counted():
+    return [p for _, p in got if json.loads(p)["seq"] >= 0]  # probes still in flight are not counted
+while len(counted()) < 20 and time.monotonic() < deadline:
     got += listener.poll(0.05)
 listener.close()
 api.close()
-print(len(got))
+print(len(counted()))
 """
 
 

@@ -51,6 +51,24 @@ def _network_guard() -> object:
         pytest.fail("; ".join(new), pytrace=False)
 
 
+@pytest.hookimpl(trylast=True)  # after pytest-timeout's own pytest_configure has read its settings
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """pytest-timeout is the suite's hang guard, not a speed test: its limits (120 s by default, or a test's
+    `timeout` marker) are stretched by the machine's measured slowdown, as the protocol timeouts are, so that
+    a slow or busy machine (a cold numba cache compiled under x5 load took over 120 s) fails only on a hang."""
+    slowdown = machine_slowdown()
+    if slowdown <= 1.0 or not config.pluginmanager.has_plugin("timeout"):
+        return
+    default = getattr(config, "_env_timeout", None)
+    if default:
+        config._env_timeout = default * slowdown  # type: ignore[attr-defined]  # pytest-timeout's setting
+    for item in items:
+        marker = item.get_closest_marker("timeout")
+        seconds = marker.args[0] if marker is not None and marker.args else None
+        if isinstance(seconds, (int, float)) and seconds > 0:
+            item.add_marker(pytest.mark.timeout(seconds * slowdown), append=False)
+
+
 def pytest_report_header() -> str:
     return (f"calibration: {CALIBRATION_ADDITIONS:,} pure-Python additions in {calibration_loop_s() * 1e3:.0f} ms"
             f" (nominal {NOMINAL_CALIBRATION_S * 1e3:.0f} ms): slowdown x{machine_slowdown():.1f}")

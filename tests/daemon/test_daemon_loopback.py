@@ -236,18 +236,22 @@ async def test_a_flood_from_one_sensor_neither_grows_memory_nor_delays_the_other
         await car.wait(lambda: len(car.of("decision")) > 20, 10.0, "decisions")
         assert car.daemon.nav is not None
         ldmrs = car.rig.emulators["ldmrs"]
-        box = car.daemon.nav.mailboxes["ldmrs"]
-        before_puts, before_over = box.puts, box.overwritten
+        nav = car.daemon.nav
+        box = nav.mailboxes["ldmrs"]
+        before_puts, before_over, before_cycles = box.puts, box.overwritten, nav.cycles
         ldmrs.parameters.values[PARAM_SCAN_FREQUENCY] = 256 * 500  # fault: 40 times its real rate (1/256 Hz)
         flood_ns = SystemClock().monotonic_ns()
         await car.run_for(1.0)
         rss_start = _rss_bytes()
-        await car.run_for(2.0)
+        # The emulator shares the machine: on a slow one its flood is slower, so it is waited for by count
+        # (five times what 3 s at the real 12.5 Hz would bring), not by time.
+        await car.wait(lambda: box.puts - before_puts > 5 * 3 * 12.5, 3.0, "an LD-MRS flood")
+        await car.run_for(1.0)
         rss_end = _rss_bytes()
         ldmrs.parameters.values[PARAM_SCAN_FREQUENCY] = 3200  # 12.5 Hz again
-    flooded = box.puts - before_puts
-    assert flooded > 3 * 12.5 * 5, f"only {flooded} LD-MRS scans in 3 s: no flood"
-    assert box.overwritten - before_over > flooded / 2  # dropped, not queued
+        flooded, cycles = box.puts - before_puts, nav.cycles - before_cycles
+    # latest wins, nothing queued: every flooded scan was planned on by a cycle (one at most each) or replaced
+    assert box.overwritten - before_over >= flooded - cycles - 1
     assert rss_end - rss_start < 30 * 2**20, f"memory grew {(rss_end - rss_start) / 2**20:.1f} MiB under a flood"
     during = [d for d in car.of("decision") if d.stamp_ns > flood_ns + NS_PER_S // 2 and d.trigger == "lms_left"]
     assert len(during) > 50, "the trigger sensor's cycles stopped"

@@ -21,6 +21,8 @@ COMMANDS: tuple[str, ...] = (
     "daemon.commands.decode",
     "daemon.commands.import_log",
     "daemon.commands.log_info",
+    "daemon.commands.record",
+    "daemon.commands.replay",
     "daemon.commands.emulate",
     "daemon.commands.sensors",
     "daemon.commands.demo",

@@ -12,10 +12,11 @@ from daemon.core.errors import Atlascar2Error
 from drivers.obd2.errors import CanDriverError
 from drivers.sick.errors import DecodeError, LinkClosed, LinkError, LinkTimeout, ProtocolError, SickError
 from daemon.recording.errors import RecordingError
+from daemon.replay.errors import ReplayError
 from planner.errors import PlannerError
 
 BASES = {"drivers.sick": SickError, "drivers.obd2": CanDriverError, "planner": PlannerError,
-         "daemon.recording": RecordingError}
+         "daemon.recording": RecordingError, "daemon.replay": ReplayError}
 
 
 def _project_exceptions() -> list[type[BaseException]]:

@@ -1,4 +1,5 @@
-"""`atlascar2 run --config FILE`: the daemon (docs/daemon.md), as systemd runs it on the car."""
+"""`atlascar2 run --config FILE [--record DIR]`: the daemon (docs/daemon.md), as systemd runs it on the car;
+with `--record`, also a drive log of everything it receives and publishes (docs/recording.md)."""
 
 from __future__ import annotations
 
@@ -14,6 +15,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                     "(docs/zenoh-api.md). Under systemd (Type=notify) it reports READY, STATUS and the "
                     "watchdog. SIGTERM or SIGINT stops it cleanly (exit 0).")
     parser.add_argument("--config", required=True, metavar="FILE", help="configuration file (YAML)")
+    parser.add_argument("--record", metavar="DIR", default=None,
+                        help="also record a drive log into DIR (created if missing): every lidar byte and CAN "
+                             "frame it receives and the keys of `recording.outputs` it publishes, in "
+                             "DIR/atlascar2_<UTC>.mcap, rotated by `recording.max_file_mb` / `max_file_s`. A full "
+                             "disk stops the recording (health: recorder failed), never the daemon")
     parser.set_defaults(func=run)
 
 
@@ -41,9 +47,25 @@ def run(args: argparse.Namespace) -> int:
     from daemon.service.daemon import NavDaemon
 
     log = logging.getLogger("atlascar2.run")
+    recording = None
+    if args.record is not None:
+        from pathlib import Path
+
+        from daemon.core.clock import SystemClock
+        from daemon.service.recording import RecordingTap, record_path
+
+        directory = Path(args.record)
+        try:
+            directory.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            print(f"atlascar2 run: --record {directory}: {exc.strerror or exc}", file=sys.stderr)
+            return 2
+        clock = SystemClock()
+        recording = RecordingTap(config, record_path(directory, clock.wall_ns()), clock=clock,
+                                 config_source=str(args.config))
 
     async def main() -> None:
-        daemon = NavDaemon(config)
+        daemon = NavDaemon(config, recording=recording)
         loop = asyncio.get_running_loop()
         for signum in (signal.SIGINT, signal.SIGTERM):
             loop.add_signal_handler(signum, daemon.request_stop)

@@ -24,7 +24,7 @@ from __future__ import annotations
 import itertools
 import math
 import time
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 
 import numpy as np
 
@@ -45,10 +45,16 @@ _PRECOMPUTE_SENSORS = 6  # coverage of every subset computed at start for up to 
 
 
 class PlanningCycle:
-    """The fuser, the coverage model and the planner, warmed up; `run()` is one cycle. Not thread-safe."""
+    """The fuser, the coverage model and the planner, warmed up; `run()` is one cycle. Not thread-safe.
 
-    def __init__(self, config: AppConfig) -> None:
+    `timer` measures the cycle's own compute time (`CycleResult.compute_ns`): `time.perf_counter_ns` in the
+    daemon; fast replay passes one that always reads 0, since a measured duration is never the same twice
+    and its outputs must be (docs/recording.md).
+    """
+
+    def __init__(self, config: AppConfig, *, timer: Callable[[], int] = time.perf_counter_ns) -> None:
         self.config = config
+        self.timer = timer
         self.fuser = ScanFuser.from_config(config)
         self.planner = ArcPlanner(config.planner, config.vehicle)
         self.coverage = CoverageModel(config)
@@ -75,7 +81,7 @@ class PlanningCycle:
 
     def run(self, scans: Iterable[Scan], vehicle: VehicleState, now_ns: int, trigger: str = "timer") -> CycleResult:
         """One cycle at `now_ns` (host monotonic) from the newest scan per sensor and the vehicle state."""
-        started = time.perf_counter_ns()
+        started = self.timer()
         speed, road = vehicle.speed, vehicle.road_wheel_angle
         notes: list[str] = []
         motion = signed = None
@@ -98,7 +104,7 @@ class PlanningCycle:
             self.planner.reset()
             self._last_used = None
             return CycleResult(seq, now_ns, trigger, vehicle, cloud, used, left_out, tuple(holds), None, None, None,
-                               0, time.perf_counter_ns() - started, tuple(notes))
+                               0, self.timer() - started, tuple(notes))
         if used != self._last_used:
             self.planner.reset()  # a decision from other sensors must not be averaged with the previous ones
             self._last_used = used
@@ -115,7 +121,7 @@ class PlanningCycle:
             horizon = max(speed.value * self.config.assist.lane_crossing_s, 0.0)
             crossing = first_crossing_m(self.config.vehicle, self.lanes.array, road.value or 0.0, horizon)
         return CycleResult(seq, now_ns, trigger, vehicle, cloud, used, left_out, (), plan, forward, crossing,
-                           len(points) - len(cloud.points_xy), time.perf_counter_ns() - started, tuple(notes))
+                           len(points) - len(cloud.points_xy), self.timer() - started, tuple(notes))
 
     def _holds(self, speed: float | None, speed_reason: str | None, ahead: float,
                left_out: dict[str, float | None]) -> list[Hold]:

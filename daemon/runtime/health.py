@@ -51,6 +51,7 @@ class HealthBoard:
         self._inputs = {name: _Input("lidar") for name in sensors}
         self._can = _Input("can", device={"bus": can_label})
         self._planner = _Input("planner")
+        self._recorder: _Input | None = None
         self.changed = True
         """Set when a state changed since the last snapshot (the publisher sends health at once then)."""
 
@@ -102,6 +103,17 @@ class HealthBoard:
         self._planner.state, self._planner.reason = "error", reason
         self._planner.drops += 1
 
+    # -- recording (`atlascar2 run --record`)
+    def recorder(self, state: str, reason: str, *, drops: int, device: dict[str, str]) -> None:
+        """The recorder's state (`recording`, `stopped`, `failed`): a failed recording is this component's
+        error, not the daemon's (the overall state stays the planner's)."""
+        entry = self._recorder
+        if entry is None:
+            entry = self._recorder = _Input("recorder")
+        if entry.state != state:
+            self.changed = True
+        entry.state, entry.reason, entry.drops, entry.device = state, reason, drops, dict(device)
+
     @property
     def planner_state(self) -> str:
         return self._planner.state
@@ -111,6 +123,8 @@ class HealthBoard:
         components = {name: entry.component(now_ns) for name, entry in self._inputs.items()}
         components["can"] = self._can.component(now_ns)
         components["planner"] = self._planner.component(now_ns)
+        if self._recorder is not None:
+            components["recorder"] = self._recorder.component(now_ns)
         state = {"full": "ok", "degraded": "degraded", "no_decision": "no_decision",
                  "error": "no_decision"}.get(self._planner.state, "starting")
         return Health(stamp_ns=now_ns, wall_ns=wall_ns, state=state,  # type: ignore[arg-type]

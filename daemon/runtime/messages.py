@@ -105,9 +105,10 @@ class VehicleReport(Message, frozen=True, kw_only=True):
 
 
 class Component(msgspec.Struct, frozen=True, kw_only=True):
-    kind: Literal["lidar", "can", "planner", "publisher"]
+    kind: Literal["lidar", "can", "planner", "publisher", "recorder"]
     state: Annotated[str, _doc("lidar: connecting, configuring, streaming, stale, error, stopped; "
-                               "can: ok, stale, error; planner: starting, full, degraded, no_decision, error")]
+                               "can: ok, stale, error; planner: starting, full, degraded, no_decision, error; "
+                               "recorder (with `run --record`): recording, stopped, failed")]
     reason: str
     rate_hz: Annotated[float, _doc("scans, frames or cycles per second over the last second")]
     age_s: Annotated[float | None, _doc("since the newest scan, frame or cycle, s")]

@@ -35,7 +35,7 @@ from daemon.runtime.messages import (
 )
 from daemon.runtime.records import CycleResult
 from drivers.obd2.state import Reading, VehicleState
-from drivers.sick.link import ReceivedScan
+from drivers.sick.link import ReceivedScan, SensorLink
 
 if TYPE_CHECKING:
     from daemon.runtime.assist import WarningBoard
@@ -67,6 +67,7 @@ class Navigator:
             self.warnings = WarningBoard(config.assist)
         self.mailboxes: dict[str, Mailbox[Scan]] = {name: Mailbox() for name in self.sensors}
         self._recv_ns: dict[str, int] = {}
+        self._lms_headers: dict[str, Any] = {}
         self.health = HealthBoard(self.sensors, f"{config.can.interface}:{config.can.channel}")
         self.latest: CycleResult | None = None
         self.cycles = self.decisions = self.degraded = self.holds = self.errors = 0
@@ -82,6 +83,9 @@ class Navigator:
         if box is None or scan is None:
             return False
         box.put(scan)
+        telegram = getattr(received.scan, "telegram", None)  # an LMS1xx scan: its header names the device
+        if telegram is not None:
+            self._lms_headers[received.sensor] = telegram.header
         self._recv_ns[received.sensor] = received.recv_ns
         self.health.scan(received.sensor, received.recv_ns)
         return received.sensor == self.trigger
@@ -128,6 +132,21 @@ class Navigator:
         return [("min_dist_to_obstacles", MinDist(stamp_ns=result.now_ns, wall_ns=wall_ns, seq=result.seq,
                                                   min_dist_to_obstacles_m=round(
                                                       result.plan.min_dist_to_obstacles_m, 3)))]
+
+    def link_counters(self, name: str, link: SensorLink[Any]) -> None:
+        """A lidar link's counters and its device's identity into health: drops (overwritten scans and bad
+        telegrams), reconnects, the LMS serial from its scans' headers, the LD-MRS status from its start-up."""
+        device: dict[str, str] = {}
+        header = self._lms_headers.get(name)
+        if header is not None:
+            device = {"model": "LMS1xx", "serial": f"{header.serial_number:X}",
+                      "device_number": str(header.device_number)}
+        status = getattr(link, "device_status", None)
+        if status is not None:
+            device = {"model": "LD-MRS", "serial": f"{status.serial_year_week:04X}-{status.serial_counter}",
+                      "firmware": f"0x{status.firmware_version:04X}", "fpga": f"0x{status.fpga_version:04X}"}
+        drops = self.mailboxes[name].overwritten + getattr(link, "decode_errors", 0)
+        self.health.counters(name, drops=drops, reconnects=max(0, link.connects - 1), device=device)
 
     def cycle_failed(self, exc: BaseException, now_ns: int) -> None:
         """A cycle raised (a bug or input nothing else caught): counted and reported, the daemon goes on."""

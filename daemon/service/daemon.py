@@ -17,6 +17,10 @@ this loop), and the daemon's own tasks:
 
 `request_stop()` (SIGTERM, SIGINT) ends `run()`: the links stop (each LMS unsubscribed, each LD-MRS told to
 stop measuring, where `stop_on_exit`), the CAN driver stops, the Zenoh session is undeclared and closed.
+
+With `recording` (`atlascar2 run --record DIR`, `daemon.service.recording`), every lidar byte, every CAN
+frame and the recorded published keys go to a drive log. The hooks are few and marked: the lidar and CAN
+taps, `publish`, health (a `recorder` component) and shutdown; a full disk stops the recording, never this.
 """
 
 from __future__ import annotations
@@ -33,8 +37,10 @@ from daemon.core.clock import NS_PER_S, Clock, SystemClock, seconds_to_ns
 from daemon.core.config.schema import AppConfig
 from daemon.runtime.messages import KEYS, EffectiveConfig, Message
 from daemon.runtime.navigator import Navigator, Outputs
+from daemon.runtime.schedule import MIN_INLINE_GAP_NS
 from daemon.service.notify import Notifier
 from daemon.service.publisher import ZenohApi
+from daemon.service.recording import RecordingTap
 from drivers.obd2.driver import CanDriver
 from drivers.obd2.errors import CanDriverError
 from drivers.obd2.state import VehicleState, VehicleStateTracker
@@ -47,10 +53,11 @@ STOP_BUDGET_S = 1.2
 """The links' goodbyes (unsubscribe, stop measuring) get this long in all: SIGTERM ends within 2 s."""
 CAN_RETRY_S = 2.0
 TASKS_STOP_S = 0.3
+RECORDING_CLOSE_S = 1.0
+"""The recorder's last chunk and summary are written within this (a few ms); past it the file is left as a
+crash leaves it, readable up to its last closed chunk."""
 DASHBOARD_KEYS = ("hypotheses", "obstacles", "freespace")
 IDLE_DASHBOARD_NS = NS_PER_S
-MIN_INLINE_GAP_NS = 10_000_000
-"""Trigger scans closer than this to the previous cycle (half the LMS151's period) wait for the cycle task."""
 
 
 async def _bounded(what: str, awaitable: Awaitable[object], timeout_s: float) -> None:
@@ -69,7 +76,8 @@ async def _bounded(what: str, awaitable: Awaitable[object], timeout_s: float) ->
 class NavDaemon:
     def __init__(self, config: AppConfig, *, clock: Clock | None = None, notifier: Notifier | None = None,
                  api: ZenohApi | None = None, can_bus: Any = None,
-                 on_output: Callable[[str, Message], None] | None = None) -> None:
+                 on_output: Callable[[str, Message], None] | None = None,
+                 recording: RecordingTap | None = None) -> None:
         self.config = config
         self.clock: Clock = clock or SystemClock()
         self.notifier = notifier or Notifier.from_environment()
@@ -77,11 +85,11 @@ class NavDaemon:
         self.on_output = on_output
         """Called with every published (key, message) too (tests, the demo's in-process view)."""
         self._can_bus = can_bus
+        self.recording = recording
         self.nav: Navigator | None = None
         self.can: CanDriver | None = None
         self.links: dict[str, SensorLink[Any]] = {}
         self._states: dict[str, LinkState] = {}
-        self._lms_headers: dict[str, Any] = {}
         self._no_can = VehicleStateTracker(config.vehicle, config.freshness)
         self._can_error: str | None = None
         self._stop = asyncio.Event()
@@ -110,17 +118,26 @@ class NavDaemon:
 
     async def start(self) -> None:
         config = self.config
+        if self.recording is not None:
+            self.recording.start()  # a recording that cannot start fails the start-up, before any JIT
         self.notifier.notify(STATUS="starting: compiling or loading the numba kernels")
         self.nav = Navigator(config)  # JIT and coverage before any socket opens
         self.api.open()
         self.api.set_latest("config", EffectiveConfig(stamp_ns=self.clock.monotonic_ns(), wall_ns=self.clock.wall_ns(),
                                                       config=config.model_dump(mode="json", by_alias=True)))
         await self._start_can()
+        if self.recording is not None and config.recording.can_frames == "all":
+            try:
+                self.recording.open_bus_reader()
+            except CanDriverError as exc:  # the daemon's own CAN driver retries; the recording goes without
+                log.error("recording: no CAN frames: %s", exc)
         for name in config.enabled_sensors:
             sensor = config.sensors[name]
             options: dict[str, Any] = {}
             if sensor.kind == "ldmrs":
                 options["stop_measure_on_shutdown"] = sensor.stop_on_exit
+            if self.recording is not None:
+                options["on_bytes"] = self.recording.lidar(name)
             link = client_for(name, sensor, clock=self.clock, on_scan=self._on_scan, on_state=self._on_state,
                               **options)
             self.links[name] = link
@@ -140,7 +157,8 @@ class NavDaemon:
     async def _start_can(self) -> None:
         config = self.config
         try:
-            self.can = CanDriver(config.can, config.vehicle, config.freshness, clock=self.clock, bus=self._can_bus)
+            self.can = CanDriver(config.can, config.vehicle, config.freshness, clock=self.clock, bus=self._can_bus,
+                                 on_frame=self._can_tap())
             await self.can.start()
             self._can_error = None
         except CanDriverError as exc:
@@ -149,11 +167,17 @@ class NavDaemon:
             log.error("%s; retrying every %g s", exc, CAN_RETRY_S)
             self._tasks.append(asyncio.create_task(self._retry_can(), name="atlascar2-can-retry"))
 
+    def _can_tap(self) -> Callable[[Any, int], None] | None:
+        """The recorder's tap on the driver's frames (`recording.can_frames: received`)."""
+        rec = self.recording
+        return rec.can_frame if rec is not None and self.config.recording.can_frames == "received" else None
+
     async def _retry_can(self) -> None:
         while self.can is None:
             await self.clock.sleep(CAN_RETRY_S)
             try:
-                driver = CanDriver(self.config.can, self.config.vehicle, self.config.freshness, clock=self.clock)
+                driver = CanDriver(self.config.can, self.config.vehicle, self.config.freshness, clock=self.clock,
+                                   on_frame=self._can_tap())
                 await driver.start()
             except CanDriverError as exc:
                 self._can_error = str(exc)
@@ -179,15 +203,14 @@ class NavDaemon:
         if self._executor is not None:
             self._executor.shutdown(wait=True, cancel_futures=True)
             self._executor = None
+        if self.recording is not None:  # its writer thread finishes the file; a bounded wait
+            await asyncio.to_thread(self.recording.close, RECORDING_CLOSE_S)
         self.api.close()
         self.notifier.close()
 
     # ------------------------------------------------------------------------------------------ inputs
     def _on_scan(self, received: ReceivedScan[Any]) -> None:
         assert self.nav is not None
-        telegram = getattr(received.scan, "telegram", None)
-        if telegram is not None:
-            self._lms_headers[received.sensor] = telegram.header
         if self.nav.offer(received):
             # The cycle runs here, in the trigger scan's delivery: no task switch between the scan and its
             # decision. A trigger sensor faster than MIN_INLINE_GAP_S (a flood) is coalesced by the cycle task.
@@ -215,6 +238,8 @@ class NavDaemon:
                 log.exception("publishing %s failed", key)
             if self.on_output is not None:
                 self.on_output(key, message)
+            if self.recording is not None:
+                self.recording.output(self.api.key(key), key, message, self.clock.monotonic_ns())
 
     # ------------------------------------------------------------------------------------------- tasks
     def _cycle(self, trigger: str) -> None:
@@ -307,19 +332,13 @@ class NavDaemon:
         assert self.nav is not None
         nav = self.nav
         for name, link in self.links.items():
-            device: dict[str, str] = {}
-            header = self._lms_headers.get(name)
-            if header is not None:
-                device = {"model": "LMS1xx", "serial": f"{header.serial_number:X}",
-                          "device_number": str(header.device_number)}
-            status = getattr(link, "device_status", None)
-            if status is not None:
-                device = {"model": "LD-MRS", "serial": f"{status.serial_year_week:04X}-{status.serial_counter}",
-                          "firmware": f"0x{status.firmware_version:04X}", "fpga": f"0x{status.fpga_version:04X}"}
-            drops = nav.mailboxes[name].overwritten + getattr(link, "decode_errors", 0)
-            nav.health.counters(name, drops=drops, reconnects=max(0, link.connects - 1), device=device)
+            nav.link_counters(name, link)
         bad = self.can.status().bad_frames if self.can is not None else 0
         nav.health.vehicle(self.vehicle_state(), bad_frames=bad, error=self._can_error)
+        if self.recording is not None:
+            rec = self.recording.status()
+            nav.health.recorder(rec.state.value, rec.describe(), drops=rec.dropped,
+                                device={"file": str(rec.files[-1]) if rec.files else str(self.recording.path)})
 
     def _notify_status(self, state: str) -> None:
         assert self.nav is not None

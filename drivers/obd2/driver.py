@@ -10,6 +10,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -32,17 +33,22 @@ log = logging.getLogger(__name__)
 
 class BroadcastListener(can.Listener):
     """Notifier callback: stamp each frame on arrival, decode it, update the tracker. Bad frames are counted
-    (and logged now and then), never raised into the notifier."""
+    (and logged now and then), never raised into the notifier. `on_frame(msg, recv_ns)` sees every frame
+    first, with the stamp the decoder gets (a recorder's tap)."""
 
-    def __init__(self, decoder: BroadcastDecoder, tracker: VehicleStateTracker, clock: Clock) -> None:
+    def __init__(self, decoder: BroadcastDecoder, tracker: VehicleStateTracker, clock: Clock,
+                 on_frame: Callable[[can.Message, int], None] | None = None) -> None:
         self.decoder = decoder
         self.tracker = tracker
         self.clock = clock
+        self.on_frame = on_frame
         self.bad_frames = 0
         self.last_error: str | None = None
 
     def on_message_received(self, msg: can.Message) -> None:
         recv_ns = self.clock.monotonic_ns()
+        if self.on_frame is not None:
+            self.on_frame(msg, recv_ns)
         try:
             sample = self.decoder.feed_message(msg, recv_ns)
         except FrameError as exc:
@@ -71,11 +77,13 @@ class DriverStatus:
 
 class CanDriver:
     """Vehicle state from the car's CAN bus. `bus` may be any python-can bus (tests pass a `virtual` one);
-    by default it is opened from `config`. The driver always talks through a `GuardedBus`."""
+    by default it is opened from `config`. The driver always talks through a `GuardedBus`. `on_frame(msg,
+    recv_ns)` is called with every frame received (through the kernel filters), before it is decoded."""
 
     def __init__(self, config: Can, vehicle: Vehicle, freshness: Freshness, *, clock: Clock | None = None,
                  bus: can.BusABC | None = None, db: Database | None = None,
-                 dbc_path: str | Path | None = None) -> None:
+                 dbc_path: str | Path | None = None,
+                 on_frame: Callable[[can.Message, int], None] | None = None) -> None:
         self.config = config
         self.clock = clock or SystemClock()
         self.db = db if db is not None else load_dbc(dbc_path if dbc_path is not None else config.dbc)
@@ -86,7 +94,7 @@ class CanDriver:
         self.bus: GuardedBus | None = None
         self.notifier: can.Notifier | None = None
         self.obd: ObdClient | None = None
-        self._listener = BroadcastListener(self.decoder, self.tracker, self.clock)
+        self._listener = BroadcastListener(self.decoder, self.tracker, self.clock, on_frame)
         self._obd_task: asyncio.Task[None] | None = None
 
     @property

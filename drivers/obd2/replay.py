@@ -3,6 +3,7 @@
 `LogDecoder.feed(msg)` moves a `ManualClock` to the frame's recorded time, passes the frame to the same
 `BroadcastListener` the live driver uses, decodes recorded OBD-II speed answers with the same codec, and keeps
 per-id period statistics. `snapshot()` is the vehicle state at the current log time.
+`recorded_obd_speed(msg)` is that OBD-II decode alone (fast replay of a drive log uses it too).
 """
 
 from __future__ import annotations
@@ -106,23 +107,27 @@ class LogDecoder:
             self.listener.on_message_received(msg)
 
     def _recorded_obd(self, msg: can.Message) -> None:
-        """Speed answers a tester got during the recording count as OBD-II speed (single frames only)."""
         try:
-            frame = codec.decode_frame(msg.arbitration_id, msg.data)
-            if not isinstance(frame, codec.SingleFrame):
-                return
-            response = codec.parse_payload(msg.arbitration_id, frame.payload)
+            speed = recorded_obd_speed(msg)
         except ObdFrameError:
             self.obd_errors += 1
             return
-        if isinstance(response, codec.PositiveResponse) and VEHICLE_SPEED.number in response.data:
-            try:
-                value = response.value(VEHICLE_SPEED.number)
-                speed = float(value)  # type: ignore[arg-type]  # the speed PID decodes to a number
-            except ObdFrameError:
-                self.obd_errors += 1
-                return
+        if speed is not None:
             self.tracker.on_obd_speed(speed, self.clock.monotonic_ns())
 
     def snapshot(self) -> VehicleState:
         return self.tracker.snapshot(self.clock.monotonic_ns())
+
+
+def recorded_obd_speed(msg: can.Message) -> float | None:
+    """The vehicle speed (m/s) of a recorded OBD-II answer frame (single frames only), None for any other
+    answer; ObdFrameError for one that does not decode. Speed answers a tester got during the recording
+    count as OBD-II speed."""
+    frame = codec.decode_frame(msg.arbitration_id, msg.data)
+    if not isinstance(frame, codec.SingleFrame):
+        return None
+    response = codec.parse_payload(msg.arbitration_id, frame.payload)
+    if isinstance(response, codec.PositiveResponse) and VEHICLE_SPEED.number in response.data:
+        value = response.value(VEHICLE_SPEED.number)
+        return float(value)  # type: ignore[arg-type]  # the speed PID decodes to a number
+    return None

@@ -27,7 +27,8 @@ Faults (apply to every open connection unless said otherwise):
 - `truncate_next(n=1)`: cut each of the next `n` telegrams to half its length;
 - `set_delay(s)`: wait `s` seconds before writing each telegram (0 = off).
 
-All timing goes through the `Clock`.
+Streaming runs every `period_s`, or, with a `pacer` (replay: each recorded scan at its recorded time), when
+the pacer says the next telegram is due. All timing goes through the `Clock`.
 """
 
 from __future__ import annotations
@@ -36,10 +37,15 @@ import asyncio
 import contextlib
 import logging
 import os
+from collections.abc import Callable
 
 from daemon.core.clock import Clock, SystemClock, seconds_to_ns
 
 log = logging.getLogger(__name__)
+
+PACED_RETRY_S = 0.01
+"""With a pacer, how soon the stream asks again when nothing was sent (no scan due yet, not subscribed)."""
+
 
 class Session:
     """The protocol state of one client connection. Subclasses implement `receive` and streaming."""
@@ -86,6 +92,9 @@ class DeviceEmulator:
         self._refuse_task: asyncio.Task[None] | None = None
         self.telegrams_sent = 0
         self.connections = 0
+        self.pacer: Callable[[int], int | None] | None = None
+        """Streaming on a schedule instead of every `period_s`: called with the previous telegram's due time
+        (the emulator clock's monotonic ns), returns the next one's, or None when nothing is scheduled yet."""
 
     # ---------------------------------------------------------------------------------- subclass hooks
     def new_session(self) -> Session:
@@ -117,6 +126,11 @@ class DeviceEmulator:
     @property
     def client_count(self) -> int:
         return len(self._clients)
+
+    @property
+    def streaming_clients(self) -> int:
+        """Clients subscribed to the stream now."""
+        return sum(1 for client in self._clients if client.session.streaming)
 
     # ------------------------------------------------------------------------------------------ faults
     def drop_connections(self) -> None:
@@ -195,17 +209,27 @@ class DeviceEmulator:
     async def _stream_loop(self, client: _Client) -> None:
         next_ns = self.clock.monotonic_ns()
         while True:
-            period_ns = seconds_to_ns(self.period_s)  # the device's rate may be reconfigured
-            next_ns += period_ns
             now = self.clock.monotonic_ns()
-            if next_ns < now - period_ns:  # fell far behind (a stall or a slow consumer): do not burst
-                next_ns = now + period_ns
+            if self.pacer is not None:
+                due = self.pacer(next_ns)
+                if due is None:
+                    await self.clock.sleep(PACED_RETRY_S)
+                    continue
+                next_ns = due
+            else:
+                period_ns = seconds_to_ns(self.period_s)  # the device's rate may be reconfigured
+                next_ns += period_ns
+                if next_ns < now - period_ns:  # fell far behind (a stall or a slow consumer): do not burst
+                    next_ns = now + period_ns
             await self.clock.sleep((next_ns - now) / 1e9)
+            telegram = None
             if client.session.streaming:
                 client.session.due_ns = next_ns
                 telegram = client.session.next_stream_telegram()
                 if telegram is not None:
                     await self._send(client, telegram)
+            if telegram is None and self.pacer is not None:  # the due scan was not taken: do not spin on it
+                await self.clock.sleep(PACED_RETRY_S)
 
     async def _send(self, client: _Client, telegram: bytes) -> None:
         if self.stalled:

@@ -342,6 +342,11 @@ class SensorLink(Generic[ScanT]):
             self._notify(StateChange(self.name, LinkState.ERROR, reason, self.clock.monotonic_ns()))
             self._notify(StateChange(self.name, self.state, "streaming continues", self.clock.monotonic_ns()))
 
+    def report_state(self, state: LinkState, reason: str) -> None:
+        """Set and report a state as `run()`'s session does, for code that runs a session's steps itself (fast
+        replay of a drive log: `reset`, `configure`, `feed` on recorded bytes)."""
+        self._set_state(state, reason)
+
     # --------------------------------------------------------------------------------------- reporting
     def health(self) -> LinkHealth:
         """The link's state with the device's identity and settings from the last start-up."""

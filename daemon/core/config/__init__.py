@@ -16,6 +16,7 @@ from daemon.core.config.schema import (
                                   Mounting,
                                   Obd,
                                   Planner,
+                                  Recording,
                                   Sensor,
                                   Service,
                                   SpeedAdvice,
@@ -26,6 +27,6 @@ from daemon.core.config.schema import (
 
 __all__ = [
     "AppConfig", "Assist", "Attractor", "Can", "Coverage", "Freshness", "Fusion", "Grid", "Hypotheses", "Length",
-    "Logging", "Mounting", "Obd", "Planner", "Sensor", "Service", "SpeedAdvice", "Vehicle", "Weights", "Zenoh",
+    "Logging", "Mounting", "Obd", "Planner", "Recording", "Sensor", "Service", "SpeedAdvice", "Vehicle", "Weights", "Zenoh",
     "dump_config", "load_config", "parse_config",
 ]

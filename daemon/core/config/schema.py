@@ -581,6 +581,37 @@ class Service(Section):
     """The systemd watchdog is fed only while a cycle completed within this, s."""
 
 
+RecordedKey = Literal["decision", "warnings", "health", "vehicle", "min_dist_to_obstacles", "hypotheses",
+                      "obstacles", "freespace"]
+"""The keys the daemon publishes (`daemon.runtime.messages.KEYS` less the queryable-only `status` and `config`)."""
+
+
+class Recording(Section):
+    """Drive logs written by `atlascar2 run --record DIR` and `atlascar2 record` (docs/recording.md)."""
+
+    chunk_interval_s: float = Field(1.0, ge=0.05, le=60.0)
+    """A chunk is written, compressed and fsync'd once its messages span this much receive time (or nothing
+    arrived for that long): what a crash or a power loss can lose at most, s."""
+    compression: Literal["zstd", "lz4", "none"] = "zstd"
+    """Chunk compression."""
+    fsync: bool = True
+    """Force every closed chunk to the disk (off only where losing more than a chunk on power loss is fine)."""
+    max_file_mb: float | None = Field(1024.0, gt=0.0, le=1_000_000.0)
+    """Rotate to the next file (`<name>_001.mcap`, ...) once a file holds this many MB; empty = never by size."""
+    max_file_s: float | None = Field(None, gt=0.0, le=86_400.0)
+    """Rotate once a file spans this much receive time, s; empty = never by duration."""
+    max_queue_mb: float = Field(64.0, ge=1.0, le=4096.0)
+    """Messages waiting for the disk, at most, MB; beyond it they are dropped and health says so."""
+    can_frames: Literal["received", "all"] = "received"
+    """`atlascar2 run --record`: `received` records the frames the CAN driver receives through its kernel
+    filters (the ids it decodes and the OBD-II answers) with the very stamps it used, so that replay sees
+    what the daemon saw; `all` opens a second, unfiltered reader on the bus and records every frame on it
+    (with that reader's stamps). `atlascar2 record` always records every frame."""
+    outputs: tuple[RecordedKey, ...] = ("decision", "warnings", "health", "vehicle", "min_dist_to_obstacles")
+    """The published keys recorded by `run --record` (the dashboard's hypotheses, obstacles and freespace are
+    large and rebuilt from the inputs by replay: left out by default)."""
+
+
 class Logging(Section):
     """Diagnostics on stderr (journald under systemd)."""
 
@@ -614,6 +645,8 @@ class AppConfig(Section):
     """Driver-assist warnings."""
     daemon: Service = Service()
     """The daemon process (`atlascar2 run`)."""
+    recording: Recording = Recording()
+    """Drive logs."""
     logging: Logging = Logging()
     """Logging."""
 

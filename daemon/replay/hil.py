@@ -1,0 +1,363 @@
+"""Hardware-in-the-loop replay: a drive log served as the car, to an unchanged `atlascar2 run`.
+
+    replay = HilReplay(log, config, options)            # config: what the daemon runs with
+    await replay.start()                                # emulators listen, the CAN bus is open (and served)
+    write(replay.daemon_config())                       # where the daemon finds them
+    report = await replay.run(stop)                     # waits for the daemon, plays the window, returns
+    await replay.close()
+
+Each recorded lidar is served by its device's emulator on 127.0.0.1 (`drivers.sick.*.emulator`), which
+answers the daemon's start-up exchange as the device does and then streams the recorded scans, each when
+its replay instant plays (`daemon.replay.sources.PacedScans` as its pacer), restamped with the emulator's
+clock and counters as a device would stamp them. The recorded CAN frames go onto a python-can bus at their
+times: SocketCAN (`vcan*` only: a replay never writes to a car's bus), or python-can's `virtual` bus in this
+process, served over socketcand on loopback for a daemon in another process. With `wait` (the default) the
+log starts playing once the daemon streams from every emulator (and, when serving socketcand, has
+connected), so that its start-up does not eat the beginning of the drive.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import ipaddress
+import logging
+import time
+from collections import Counter
+from dataclasses import dataclass, field
+from typing import Any
+
+import can
+
+from daemon.core.clock import NS_PER_S, Clock, SystemClock
+from daemon.core.config import AppConfig
+from daemon.recording.format import LidarChannel, can_topic, lidar_topic
+from daemon.recording.reader import DriveLog
+from daemon.replay.errors import ReplaySetupError
+from daemon.replay.timeline import Timeline, Window
+
+log = logging.getLogger(__name__)
+
+BATCH_NS = 500_000
+"""CAN frames due within this of each other are sent together, without sleeping between them."""
+POLL_S = 0.05
+
+
+def _loopback(host: str) -> bool:
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+@dataclass(frozen=True)
+class CanOutput:
+    """Where the replayed frames go: a python-can bus, and optionally a socketcand server on it."""
+
+    interface: str
+    """`virtual` (this process; with `serve` for others) or `socketcan` (a `vcan*` channel)."""
+    channel: str
+    serve: tuple[str, int] | None = None
+    """socketcand endpoint (loopback) serving the bus to other processes."""
+
+
+def can_output_for(config: AppConfig, *, interface: str | None = None, channel: str | None = None,
+                   serve: tuple[str, int] | None = None) -> CanOutput:
+    """The CAN output for the daemon's configuration and the command line's choices; ReplaySetupError for a
+    bus a replay must not write to (a real SocketCAN bus, a network interface)."""
+    can_config = config.can
+    if serve is not None:
+        if not _loopback(serve[0]):
+            raise ReplaySetupError(f"--serve-socketcand {serve[0]}: replay serves loopback addresses only")
+        return CanOutput("virtual", channel or can_config.channel, serve)
+    if interface is None and can_config.interface == "socketcand":
+        host = str(can_config.host)
+        if not _loopback(host):
+            raise ReplaySetupError(f"can.host {host}: replay serves socketcand on loopback only")
+        return CanOutput("virtual", channel or can_config.channel, (host, can_config.effective_port))
+    interface = interface or can_config.interface
+    channel = channel or (can_config.channel if interface == can_config.interface else None)
+    if interface == "virtual":
+        return CanOutput("virtual", channel or "atlascar2")
+    if interface == "socketcan":
+        if channel is None or not channel.startswith("vcan"):
+            raise ReplaySetupError(
+                f"CAN bus socketcan:{channel}: replay plays onto virtual CAN interfaces (vcan*) only, never a real "
+                "bus; give --can-channel vcan0, or --serve-socketcand 127.0.0.1:29536 for a daemon in another "
+                "process")
+        return CanOutput("socketcan", channel)
+    raise ReplaySetupError(f"CAN interface {interface!r}: replay plays onto socketcan (vcan*), virtual or a "
+                           "socketcand server on loopback only")
+
+
+@dataclass(frozen=True)
+class HilOptions:
+    speed: float = 1.0
+    start_s: float | None = None
+    end_s: float | None = None
+    loop: bool = False
+    wait: bool = True
+    """Start playing once the daemon streams from every emulator (and has connected to socketcand)."""
+    can_bus: str | None = None
+    """The log's CAN bus to play (default: the configuration's channel, or the log's only bus)."""
+
+
+@dataclass
+class HilReport:
+    scans_sent: Counter[str] = field(default_factory=Counter)
+    scans_skipped: Counter[str] = field(default_factory=Counter)
+    can_frames: int = 0
+    loops: int = 0
+    notes: list[str] = field(default_factory=list)
+
+    def summary(self) -> str:
+        lidars = ", ".join(f"{n} {c} scans" + (f" ({self.scans_skipped[n]} skipped)" if self.scans_skipped[n]
+                                               else "") for n, c in sorted(self.scans_sent.items()))
+        return f"replayed {lidars or 'no lidar'}; {self.can_frames} CAN frames; {self.loops + 1} pass(es)"
+
+
+class HilReplay:
+    """Emulators and a CAN player on one event loop, on one `Timeline`."""
+
+    def __init__(self, log: DriveLog, config: AppConfig, options: HilOptions, can_output: CanOutput, *,
+                 clock: Clock | None = None) -> None:
+        self.log = log
+        self.config = config
+        self.options = options
+        self.can_output = can_output
+        self.clock: Clock = clock or SystemClock()
+        self.window = Window.of(log, options.start_s, options.end_s)
+        self.timeline = Timeline(self.window, speed=options.speed, loop=options.loop)
+        self.report = HilReport()
+        self.emulators: dict[str, Any] = {}
+        self.sources: dict[str, Any] = {}
+        self.ports: dict[str, int] = {}
+        self.can_topic = self._choose_can_topic()
+        self._bus: can.BusABC | None = None
+        self._served_bus: can.BusABC | None = None
+        self._server: Any = None
+        self._player: asyncio.Task[None] | None = None
+
+    # ----------------------------------------------------------------------------------------- set-up
+    def _choose_can_topic(self) -> str | None:
+        buses = sorted(info.can().bus for info in self.log.channels().values() if info.kind == "can")
+        wanted = self.options.can_bus
+        if wanted is not None:
+            if wanted not in buses:
+                raise ReplaySetupError(f"--can-bus {wanted}: the log's CAN buses are {', '.join(buses) or 'none'}")
+            return can_topic(wanted)
+        if not buses:
+            return None
+        if self.config.can.channel in buses:
+            return can_topic(self.config.can.channel)
+        if len(buses) == 1:
+            return can_topic(buses[0])
+        raise ReplaySetupError(f"the log has CAN buses {', '.join(buses)}: choose one with --can-bus")
+
+    def served_sensors(self) -> dict[str, LidarChannel]:
+        """The log's lidars that the configuration has (enabled), by name; the others are noted."""
+        recorded = self.log.lidars()
+        served = {}
+        for name, channel in recorded.items():
+            sensor = self.config.sensors.get(name)
+            if sensor is None or not sensor.enabled:
+                self.report.notes.append(f"{name}: recorded, but not an enabled sensor of the configuration: "
+                                         "not served")
+                continue
+            served[name] = channel
+        for name in self.config.enabled_sensors:
+            if name not in recorded:
+                self.report.notes.append(f"{name}: in the configuration, but the log has no stream of it")
+        return served
+
+    async def start(self) -> None:
+        """Serve every recorded sensor's emulator and open the CAN output (ReplaySetupError if a port or the bus
+        cannot be had)."""
+        try:
+            for name, channel in self.served_sensors().items():
+                await self._serve(name, channel)
+            if self.can_topic is not None:
+                await self._open_can()
+        except BaseException:
+            await self.close()
+            raise
+
+    async def _serve(self, name: str, channel: LidarChannel) -> None:
+        from daemon.replay.sources import PacedScans
+        from daemon.replay.streams import recorded_scans
+
+        sensor = self.config.sensors[name]
+        host = str(sensor.host)
+        port = sensor.effective_port if _loopback(host) else 0
+        window, topic = self.window, lidar_topic(name)
+
+        def scans() -> Any:
+            return recorded_scans(self.log.messages(start_ns=window.start_ns, end_ns=window.end_ns, topics=[topic]),
+                                  channel)
+
+        source = PacedScans(scans, self.timeline)
+        emulator: Any
+        if sensor.kind == "lms1xx":
+            from drivers.sick.lms.emulator import LmsEmulator
+
+            emulator = LmsEmulator(source, framing=sensor.effective_protocol,  # type: ignore[arg-type]  # CoLa
+                                   host="127.0.0.1", port=port, clock=self.clock)
+        else:
+            from drivers.sick.ldmrs.emulator import LdmrsEmulator
+
+            emulator = LdmrsEmulator(source, host="127.0.0.1", port=port, clock=self.clock)
+        emulator.pacer = source.due_after
+        try:
+            self.ports[name] = await emulator.start()
+        except OSError as exc:
+            raise ReplaySetupError(f"cannot serve {name} on 127.0.0.1:{port}: {exc.strerror or exc}") from None
+        self.emulators[name], self.sources[name] = emulator, source
+        if source.exhausted:
+            self.report.notes.append(f"{name}: no scan in the window")
+
+    async def _open_can(self) -> None:
+        output = self.can_output
+        try:
+            self._bus = can.Bus(interface=output.interface, channel=output.channel, receive_own_messages=False)
+        except (can.CanError, OSError, ValueError) as exc:
+            raise ReplaySetupError(f"cannot open CAN bus {output.interface}:{output.channel}: {exc}") from None
+        if output.serve is not None:
+            from drivers.obd2.errors import SocketcandError
+            from drivers.obd2.socketcand.server import SocketcandServer
+
+            self._served_bus = can.Bus(interface="virtual", channel=output.channel)
+            server = SocketcandServer(self._served_bus, output.channel, output.serve[0], output.serve[1])
+            try:
+                self._server = await server.start()
+            except (SocketcandError, OSError) as exc:
+                raise ReplaySetupError(f"cannot serve socketcand on {output.serve[0]}:{output.serve[1]}: "
+                                       f"{exc}") from None
+
+    def daemon_config(self) -> AppConfig:
+        """The daemon's configuration with every served sensor on its emulator and CAN on the output; sensors
+        without a recorded stream and away from loopback are disabled (a replay never sends a daemon to a
+        car's network)."""
+        sensors = {}
+        for name, sensor in self.config.sensors.items():
+            if name in self.ports:
+                sensors[name] = sensor.model_copy(update={"host": "127.0.0.1", "port": self.ports[name]})
+            elif sensor.enabled and not _loopback(str(sensor.host)):
+                sensors[name] = sensor.model_copy(update={"enabled": False})
+            else:
+                sensors[name] = sensor
+        output = self.can_output
+        if output.serve is not None:
+            can_update: dict[str, Any] = {"interface": "socketcand", "channel": output.channel,
+                                          "host": output.serve[0], "port": self.socketcand_port}
+        else:
+            can_update = {"interface": output.interface, "channel": output.channel, "host": None, "port": None}
+        daemon = self.config.daemon
+        if daemon.trigger is not None and not sensors[daemon.trigger].enabled:
+            daemon = daemon.model_copy(update={"trigger": None})
+        return self.config.model_copy(update={"sensors": sensors, "can": self.config.can.model_copy(update=can_update),
+                                              "daemon": daemon})
+
+    @property
+    def socketcand_port(self) -> int | None:
+        return None if self._server is None else int(self._server.port)
+
+    # ------------------------------------------------------------------------------------------ running
+    def clients_ready(self) -> bool:
+        """The daemon streams from every emulator and (when serving socketcand) is connected in raw mode."""
+        if any(emulator.streaming_clients == 0 for emulator in self.emulators.values()):
+            return False
+        if self._server is not None:
+            return any(client.state == "raw" for client in self._server.status().clients)
+        return True
+
+    async def run(self, stop: asyncio.Event | None = None) -> HilReport:
+        """Wait for the daemon (with `wait`), play the window (looping: until `stop`), and return the report."""
+        stop = stop or asyncio.Event()
+        while self.options.wait and not self.clients_ready() and not stop.is_set():
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(stop.wait(), POLL_S)
+        if stop.is_set():
+            return self._final_report()
+        self.timeline.start(self.clock.monotonic_ns())
+        if self._bus is not None:
+            self._player = asyncio.create_task(self._play_can(), name="replay-can")
+        while not stop.is_set():
+            now = self.clock.monotonic_ns()
+            if self.timeline.finished(now) and (self._player is None or self._player.done()):
+                break
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(stop.wait(), POLL_S)
+        return self._final_report()
+
+    def _final_report(self) -> HilReport:
+        for name, source in self.sources.items():
+            self.report.scans_sent[name] = source.sent
+            self.report.scans_skipped[name] = source.skipped
+        position = self.timeline.position(self.clock.monotonic_ns())
+        self.report.loops = 0 if position is None else self.timeline.loop_of(max(0, position - 1))
+        return self.report
+
+    def progress(self) -> tuple[float, float, int]:
+        """(seconds into the window, the window's length, completed loops), for a progress bar."""
+        position = self.timeline.position(self.clock.monotonic_ns()) or 0
+        span = self.window.span_ns
+        loop = self.timeline.loop_of(position)
+        within = position - loop * span if self.timeline.loop else min(position, span)
+        return within / NS_PER_S, span / NS_PER_S, loop
+
+    async def _play_can(self) -> None:
+        assert self._bus is not None and self.can_topic is not None
+        bus, window, timeline = self._bus, self.window, self.timeline
+        loop_index = 0
+        while True:
+            played = 0
+            for frame in self.log.messages(start_ns=window.start_ns, end_ns=window.end_ns, topics=[self.can_topic]):
+                due = timeline.replay_ns(frame.recv_ns, loop_index)
+                target = timeline.host_ns(due)
+                if target is None or target - self.clock.monotonic_ns() > BATCH_NS:
+                    await timeline.sleep_until(due, self.clock.monotonic_ns)
+                    _drain(bus)  # what the daemon sends (OBD-II requests) is not kept
+                message = frame.message  # type: ignore[union-attr]  # CAN topic: CanFrame only
+                try:
+                    bus.send(_outgoing(message))
+                except can.CanError as exc:
+                    log.warning("replay: a CAN frame was not sent: %s", exc)
+                    continue
+                played += 1
+                self.report.can_frames += 1
+            if not timeline.loop or played == 0:
+                return
+            loop_index += 1
+
+    async def close(self) -> None:
+        if self._player is not None:
+            self._player.cancel()
+            with contextlib.suppress(BaseException):
+                await self._player
+            self._player = None
+        for emulator in self.emulators.values():
+            await emulator.stop()
+        self.emulators.clear()
+        if self._server is not None:
+            await self._server.close()
+            self._server = None
+        for bus in (self._bus, self._served_bus):
+            if bus is not None:
+                bus.shutdown()
+        self._bus = self._served_bus = None
+
+
+def _outgoing(message: can.Message) -> can.Message:
+    """The recorded frame as sent now: the same id, flags and data, stamped by the bus."""
+    return can.Message(timestamp=time.time(), arbitration_id=message.arbitration_id,
+                       is_extended_id=message.is_extended_id, is_remote_frame=message.is_remote_frame,
+                       is_error_frame=message.is_error_frame, is_fd=message.is_fd,
+                       bitrate_switch=message.bitrate_switch, error_state_indicator=message.error_state_indicator,
+                       dlc=message.dlc, data=message.data, check=False)
+
+
+def _drain(bus: can.BusABC) -> None:
+    while bus.recv(timeout=0) is not None:
+        pass

@@ -9,6 +9,8 @@ byte offset of that record (the start of its line in the text formats), or where
 from __future__ import annotations
 
 import logging
+import struct
+import zlib
 from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import IO, Any
@@ -27,6 +29,18 @@ FORMATS: dict[str, str] = {
     ".trc": "PEAK PCAN-View trace",
 }
 BLF_MAGIC = b"LOGG"
+
+
+MAX_BLF_OBJECT = 8 * 1024 * 1024
+"""Largest BLF object read (python-can writes containers of 128 KiB); a larger declared size is an error."""
+
+
+MAX_BLF_CONTAINER = 64 * 1024 * 1024
+"""Largest uncompressed BLF container (python-can writes 128 KiB ones): a zlib bomb stops here."""
+_BLF_FILE = struct.Struct("<4sL")  # "LOGG", header size
+_BLF_OBJECT = struct.Struct("<4sHHLL")  # "LOBJ", header size, header version, object size, object type
+_BLF_CONTAINER = struct.Struct("<H6xL4x")  # compression method, uncompressed size
+_BLF_LOG_CONTAINER, _BLF_NO_COMPRESSION, _BLF_ZLIB = 10, 0, 2
 
 
 class CanLogError(CanDriverError):
@@ -75,15 +89,23 @@ class _CountingLines:
 
 
 class _CountingBytes:
-    """A binary file for python-can's BLF reader that knows where its last read started."""
+    """A binary file for python-can's BLF reader that knows where its last read started, and whose reads never
+    ask for more than what is left of the file nor more than MAX_BLF_OBJECT (python-can reads each object's
+    declared size at once: a corrupt size of gigabytes would be allocated before the short read is noticed)."""
 
-    def __init__(self, raw: IO[bytes]) -> None:
+    def __init__(self, raw: IO[bytes], path: Path) -> None:
         self._raw = raw
+        self._path = path
+        self._size = path.stat().st_size
         self.position = 0
         self.record_start = 0
 
     def read(self, size: int = -1) -> bytes:
-        data = self._raw.read(size)
+        if size > MAX_BLF_OBJECT:
+            raise CanLogError(f"{self._path}: at byte {self.position}: a BLF object of {size:,} bytes, more than "
+                              f"{MAX_BLF_OBJECT:,}", self.position)
+        left = max(0, self._size - self.position)
+        data = self._raw.read(left if size < 0 else min(size, left))
         self.record_start = self.position
         self.position += len(data)
         return data
@@ -105,6 +127,65 @@ def _check_suffix(path: Path) -> None:
                           + ", ".join(sorted(FORMATS)))
 
 
+def check_blf(path: Path) -> None:
+    """Walk the objects of a BLF file, and those inside its (decompressed) containers, without decoding them:
+    CanLogError for an object smaller than its own header or larger than MAX_BLF_OBJECT, or a container that
+    decompresses beyond MAX_BLF_CONTAINER. Anything else wrong is left to python-can's reader to report."""
+    with path.open("rb") as f:
+        head = f.read(_BLF_FILE.size)
+        if len(head) < _BLF_FILE.size:
+            return
+        f.seek(_BLF_FILE.unpack(head)[1])
+        tail = b""
+        while len(base := f.read(_BLF_OBJECT.size)) == _BLF_OBJECT.size:
+            start = f.tell() - _BLF_OBJECT.size
+            signature, _, _, size, kind = _BLF_OBJECT.unpack(base)
+            if signature != b"LOBJ":
+                return
+            _check_blf_size(path, size, start)
+            body = f.read(size - _BLF_OBJECT.size)
+            f.read(size % 4)
+            if kind != _BLF_LOG_CONTAINER or len(body) < _BLF_CONTAINER.size:
+                continue
+            method, _ = _BLF_CONTAINER.unpack_from(body)
+            data = body[_BLF_CONTAINER.size:]
+            if method == _BLF_ZLIB:
+                inflater = zlib.decompressobj()
+                try:
+                    data = inflater.decompress(data, MAX_BLF_CONTAINER)
+                except zlib.error:
+                    return
+                if inflater.unconsumed_tail:
+                    raise CanLogError(f"{path}: at byte {start}: a BLF container decompresses to more than "
+                                      f"{MAX_BLF_CONTAINER:,} bytes", start)
+            elif method != _BLF_NO_COMPRESSION:
+                continue
+            tail = _check_blf_objects(path, tail + data, start)
+
+
+def _check_blf_objects(path: Path, data: bytes, container: int) -> bytes:
+    """Check the objects in a container's data (the container at byte `container`); returns the incomplete last
+    one (it goes on in the next)."""
+    pos = 0
+    while True:
+        found = data.find(b"LOBJ", pos, pos + 8)  # objects are padded to 4 bytes
+        if found < 0:
+            return data[pos:] if pos + 8 > len(data) else b""  # too few bytes yet, or python-can's error to report
+        if found + _BLF_OBJECT.size > len(data):
+            return data[pos:]
+        size = _BLF_OBJECT.unpack_from(data, found)[3]
+        _check_blf_size(path, size, container)
+        if found + size > len(data):
+            return data[found:]
+        pos = found + size
+
+
+def _check_blf_size(path: Path, size: int, offset: int) -> None:
+    if size < _BLF_OBJECT.size or size > MAX_BLF_OBJECT:
+        raise CanLogError(f"{path}: at byte {offset}: a BLF object declares {size:,} bytes; an object has "
+                          f"{_BLF_OBJECT.size} to {MAX_BLF_OBJECT:,}", offset)
+
+
 def read_log(path: str | Path) -> Iterator[can.Message]:
     """The frames of a CAN log, in file order. Raises `CanLogError` when the file cannot be opened or parsed."""
     path = Path(path)
@@ -117,8 +198,12 @@ def read_log(path: str | Path) -> Iterator[can.Message]:
                 raise CanLogError(f"{path}: not a BLF file (no 'LOGG' signature)")
     count = 0
     suffix = path.suffix.lower()
+    if suffix == ".blf":
+        # python-can loops for ever on an object that declares 0 bytes and trusts every declared size: the
+        # file's objects are checked first (and _CountingBytes bounds every read).
+        check_blf(path)
     raw = path.open("rb")
-    tracked: _CountingLines | _CountingBytes = _CountingBytes(raw) if suffix == ".blf" else _CountingLines(raw)
+    tracked: _CountingLines | _CountingBytes = _CountingBytes(raw, path) if suffix == ".blf" else _CountingLines(raw)
     try:
         kwargs: dict[str, Any] = {"relative_timestamp": False} if suffix == ".asc" else {}
         reader = MESSAGE_READERS[suffix](file=tracked, **kwargs)  # type: ignore[arg-type]  # a file-like object

@@ -13,6 +13,8 @@ from __future__ import annotations
 import argparse
 import sys
 
+from daemon.core.limits import number_arg
+
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser(
@@ -24,13 +26,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--config", default=None, metavar="FILE",
                         help="configuration (default config/loopback.yaml, here or in the source tree; sensors "
                              "must be on loopback and the CAN interface 'virtual')")
-    parser.add_argument("--seconds", type=float, default=None, metavar="N",
+    parser.add_argument("--seconds", type=number_arg(0.0, 1e6, above=True), default=None, metavar="N",
                         help="stop after N seconds (default: run until Ctrl-C)")
-    parser.add_argument("--stall-at", type=float, default=6.0, metavar="S",
+    parser.add_argument("--stall-at", type=number_arg(-1e6, 1e6), default=6.0, metavar="S",
                         help="when the LD-MRS emulator stalls, seconds after the daemon is ready (default 6; "
                              "negative: no fault)")
-    parser.add_argument("--stall-for", type=float, default=3.0, metavar="D", help="how long (default 3 s)")
-    parser.add_argument("--every", type=float, default=0.5, metavar="S",
+    parser.add_argument("--stall-for", type=number_arg(0.0, 3600.0), default=3.0, metavar="D",
+                        help="how long (default 3 s)")
+    parser.add_argument("--every", type=number_arg(0.0, 3600.0), default=0.5, metavar="S",
                         help="print a decision at most every S seconds (default 0.5)")
     parser.add_argument("--json", action="store_true", help="every message as a JSON line instead of the view")
     parser.add_argument("--verbose", action="store_true", help="also the daemon's and emulators' log lines")

@@ -6,9 +6,12 @@
         ...                              # LdmrsFrame: header fields + body bytes
 
 `next_frame()` returns None when it needs more bytes. Bytes before a magic are garbage: skipped and counted
-(`garbage_bytes`). A header that declares an absurd body size, or a body that contains the start of another
-frame (the sender cut a frame short), raises `FramingError`; the framer has already moved past the bad bytes,
-so the next call resynchronises on the following magic. Memory is bounded by the `ReceiveBuffer`.
+(`garbage_bytes`). A header that declares an absurd size raises `FramingError`, and so does a frame whose next
+magic starts before its declared end: in its header (a header cut short), in its body, or across its last
+bytes (a frame cut short, followed by the next one). The declared size is never trusted over where the next
+frame actually starts, so a cut frame and the next real one never become one message. The framer has already
+moved past the bad bytes, so the next call resynchronises on the following magic. Each byte is searched once,
+and memory is bounded by the `ReceiveBuffer`.
 """
 
 from __future__ import annotations
@@ -21,6 +24,7 @@ from drivers.sick.buffer import ReceiveBuffer
 from drivers.sick.errors import FramingError
 
 MAGIC = b"\xaf\xfe\xc0\xc2"
+_MAGIC_SIZE = len(MAGIC)
 HEADER_SIZE = 24
 _HEADER = struct.Struct(">4sIIBBHII")
 
@@ -71,6 +75,8 @@ class LdmrsFrame:
     device_id: int = 0
     ntp: int = 0
     previous_size: int = 0
+    reserved: int = 0
+    """The header's reserved byte, kept as received (0 from real devices), so that a frame encodes to its bytes."""
 
     @property
     def body_size(self) -> int:
@@ -93,7 +99,7 @@ class LdmrsFrame:
 
     def encode(self) -> bytes:
         """Header + body, as on the wire."""
-        return _HEADER.pack(MAGIC, self.previous_size, len(self.body), 0, self.device_id, self.data_type,
+        return _HEADER.pack(MAGIC, self.previous_size, len(self.body), self.reserved, self.device_id, self.data_type,
                             self.ntp >> 32, self.ntp & 0xFFFFFFFF) + self.body
 
 
@@ -105,6 +111,7 @@ class LdmrsFramer:
             raise ValueError(f"max_buffer ({max_buffer}) must hold a header and the largest body ({max_body_size})")
         self._buffer = ReceiveBuffer(max_size=max_buffer)
         self._max_body = max_body_size
+        self._max_previous = HEADER_SIZE + max_body_size  # the previous message's size, header included at most
         self._body_searched = 0  # buffer offset up to which the current frame's body holds no magic
         self.frames = 0
         """Frames returned so far."""
@@ -141,31 +148,55 @@ class LdmrsFramer:
         buf = self._buffer
         if not self._sync() or len(buf) < HEADER_SIZE:
             return None
-        _, previous, size, _, device, data_type, seconds, fraction = _HEADER.unpack(buf.peek(HEADER_SIZE))
-        if size > self._max_body:
-            buf.skip(len(MAGIC))
-            self._fail(f"LD-MRS header declares a {size}-byte body (data type 0x{data_type:04X}), more than "
-                              f"the {self._max_body} bytes any message has: skipped, resynchronising")
-        # A body holding another magic means this frame was cut short and the next one began inside it. Look as
-        # the body arrives (each byte once), so a cut frame costs no more than the bytes already received.
-        end = min(len(buf), HEADER_SIZE + size)
-        start = max(HEADER_SIZE, self._body_searched)
-        if end - start >= len(MAGIC):
-            cut = self._find_magic(start, end)
+        _, previous, size, reserved, device, data_type, seconds, fraction = _HEADER.unpack(buf.peek(HEADER_SIZE))
+        end = HEADER_SIZE + size
+        # The frame ends where its size says; the next magic must not start before that. Look from the byte after
+        # this magic (a header cut short holds the next magic too) up to the frame's end, and, where those bytes
+        # are here, at a magic that straddles the end (a frame cut in its last bytes). Each byte is looked at once.
+        held = len(buf)
+        stop = (end + _MAGIC_SIZE - 1 if end + _MAGIC_SIZE - 1 < held else held) if size <= self._max_body else held
+        start = self._body_searched or _MAGIC_SIZE
+        if stop - start >= _MAGIC_SIZE:
+            cut = self._find_magic(start, stop)
             if cut >= 0:
-                self._body_searched = 0
-                buf.skip(cut)
+                skipped = self._skip_to(self._next_start(cut))
                 self._fail(f"LD-MRS frame (data type 0x{data_type:04X}, {size}-byte body) truncated: the "
-                                  f"next header starts {cut - HEADER_SIZE} bytes into its body; {cut} bytes skipped")
-            self._body_searched = end - len(MAGIC) + 1
-        if len(buf) < HEADER_SIZE + size:
+                           f"next header starts {cut} bytes after its magic, before its declared end; "
+                           f"{skipped} bytes skipped")
+            self._body_searched = stop - _MAGIC_SIZE + 1
+        if size > self._max_body or previous > self._max_previous:
+            skipped = self._skip_to(self._next_start(_MAGIC_SIZE))
+            what = f"a {size}-byte body" if size > self._max_body else f"a {previous}-byte previous message"
+            self._fail(f"LD-MRS header declares {what} (data type 0x{data_type:04X}), more than any message has "
+                       f"({self._max_body} bytes): {skipped} bytes skipped, resynchronising")
+        if held < end:
             return None
         self._body_searched = 0
         buf.consume(HEADER_SIZE)
         body = buf.take(size)
         self.frames += 1
         return LdmrsFrame(data_type=data_type, body=body, device_id=device, ntp=(seconds << 32) | fraction,
-                          previous_size=previous)
+                          previous_size=previous, reserved=reserved)
+
+    def _plausible(self, size: int, previous: int) -> bool:
+        return size <= self._max_body and previous <= self._max_previous
+
+    def _next_start(self, begin: int) -> int:
+        """The first magic at or after `begin` whose header is plausible, or not yet whole; else where a partial
+        magic could begin. Bad headers in between are passed in one go: one error per run of them."""
+        buf = self._buffer
+        while (index := buf.find(MAGIC, begin)) >= 0:
+            if len(buf) < index + HEADER_SIZE:
+                return index
+            _, previous, size, *_ = _HEADER.unpack(buf.peek(HEADER_SIZE, index))
+            if self._plausible(size, previous):
+                return index
+            begin = index + 1
+        return max(begin, len(buf) - len(MAGIC) + 1)
+
+    def _skip_to(self, index: int) -> int:
+        self._body_searched = 0
+        return self._buffer.skip(index)
 
     def _find_magic(self, start: int, end: int) -> int:
         """Index of a magic that starts in [start, end - 4], or -1. A 4-byte `find` runs at about 1 GB/s, a

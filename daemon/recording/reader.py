@@ -20,12 +20,15 @@ import heapq
 import io
 import os
 import struct
+import zlib
 from collections import Counter
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO
 
+import lz4.frame
+import zstandard
 from mcap.data_stream import ReadDataStream
 from mcap.opcode import Opcode
 from mcap.records import (
@@ -34,6 +37,7 @@ from mcap.records import (
     ChunkIndex,
     Footer,
     Header,
+    McapRecord,
     Message,
     Metadata,
     MetadataIndex,
@@ -266,7 +270,7 @@ class DriveLog:
             content = stream.read(ref.length)
             if len(head) != 9 or len(content) != ref.length or head[0] != Opcode.CHUNK:
                 raise ValueError("the chunk is not where the index says")
-            records = breakup_chunk(Chunk.read(ReadDataStream(io.BytesIO(content))), validate_crc=True)
+            records = _chunk_messages(Chunk.read(ReadDataStream(io.BytesIO(content))))
         except Exception as exc:  # mcap and the decompressors raise what they meet
             damage = DriveLogDamaged(log_file.path, ref.offset, f"unreadable chunk: {_describe(exc)}")
             self.damage.append(damage)
@@ -298,6 +302,45 @@ class DriveLog:
             pass
         self.bad_records += 1
         return None
+
+
+_MESSAGE_HEAD = struct.Struct("<HIQQ")
+
+
+def _chunk_messages(chunk: Chunk) -> list[McapRecord]:
+    """A chunk's records, as mcap's `breakup_chunk(validate_crc=True)` gives them, with the messages (nearly all
+    of a chunk) parsed in one loop over the decompressed bytes: replay reads tens of thousands a second."""
+    if chunk.compression not in ("zstd", "lz4", ""):
+        return breakup_chunk(chunk, validate_crc=True)  # mcap names what it cannot decompress
+    data = chunk.data
+    if chunk.compression == "zstd":
+        data = zstandard.ZstdDecompressor().decompress(data, max_output_size=chunk.uncompressed_size)
+    elif chunk.compression == "lz4":
+        data = lz4.frame.decompress(data)
+    if chunk.uncompressed_crc != 0 and zlib.crc32(data) != chunk.uncompressed_crc:
+        raise ValueError(f"chunk CRC mismatch: expected {chunk.uncompressed_crc:#010x}, "
+                         f"got {zlib.crc32(data):#010x}")
+    records: list[McapRecord] = []
+    unpack_head, unpack_message = _RECORD_HEAD.unpack_from, _MESSAGE_HEAD.unpack_from
+    view, end, pos = memoryview(data), len(data), 0
+    message_op, channel_op, schema_op = int(Opcode.MESSAGE), int(Opcode.CHANNEL), int(Opcode.SCHEMA)
+    while pos < end:
+        if pos + 9 > end:
+            raise ValueError(f"a record cut short at byte {pos} of the chunk")
+        opcode, length = unpack_head(view, pos)
+        start, pos = pos + 9, pos + 9 + length
+        if pos > end:
+            raise ValueError(f"a record of {length} bytes past the chunk's end at byte {start - 9}")
+        if opcode == message_op:
+            if length < _MESSAGE_HEAD.size:
+                raise ValueError(f"a message record of {length} bytes at byte {start - 9}")
+            channel_id, sequence, log_time, publish_time = unpack_message(view, start)
+            records.append(Message(channel_id=channel_id, sequence=sequence, log_time=log_time,
+                                   publish_time=publish_time, data=bytes(view[start + _MESSAGE_HEAD.size:pos])))
+        elif opcode in (channel_op, schema_op):
+            stream = ReadDataStream(io.BytesIO(view[start:pos]))
+            records.append(Channel.read(stream) if opcode == channel_op else Schema.read(stream))
+    return records
 
 
 def _channel_info(record: Channel) -> ChannelInfo:

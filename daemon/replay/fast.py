@@ -27,12 +27,14 @@ reported as 0 (`PlanningCycle(timer=...)`), and the output writer's chunks close
 
 from __future__ import annotations
 
+import functools
 import heapq
 import itertools
 import json
 import logging
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 from daemon.core.clock import NS_PER_S, ManualClock, seconds_to_ns
@@ -188,12 +190,10 @@ class FastReplay:
         return log_ns
 
     def _links(self) -> dict[str, RecordedLink]:
+        from daemon.replay.links import LinkClock
         from drivers.sick.clients import client_for
 
-        from daemon.replay.links import LinkClock
-
         recorded = self.log.lidars()
-        heads = self._startup_heads(recorded)
         links: dict[str, RecordedLink] = {}
         for name in self.config.enabled_sensors:
             if name not in recorded:
@@ -205,35 +205,31 @@ class FastReplay:
                 options["stop_measure_on_shutdown"] = sensor.stop_on_exit
             client = client_for(name, sensor, clock=LinkClock(self.clock), on_scan=self._on_scan,
                                 on_state=self._on_state, **options)
-            decided = heads.get(name, {})
             links[name] = RecordedLink(client, self.clock, self.timers.at,
-                                       has_startup=lambda connection, d=decided: d.get(connection, False))
+                                       has_startup=functools.partial(self._has_startup, name,
+                                                                     recorded[name].protocol))
         for name in recorded:
             if name not in links and name not in self.config.enabled_sensors:
                 self.result.notes.append(f"{name}: recorded, but not an enabled sensor of the configuration: "
                                          "left out")
         return links
 
-    def _startup_heads(self, recorded: dict[str, Any]) -> dict[str, dict[int, bool]]:
-        """Per sensor and connection: whether its recording begins with the start-up exchange."""
-        wanted = {lidar_topic(n): n for n in recorded if n in self.config.enabled_sensors}
-        if not wanted:
-            return {}
-        heads: dict[tuple[str, int], bytearray] = {}
-        decided: dict[str, dict[int, bool]] = {n: {} for n in wanted.values()}
-        for chunk in self.log.messages(start_ns=self.window.start_ns, end_ns=self.window.end_ns,
-                                       topics=list(wanted)):
+    def _has_startup(self, sensor: str, protocol: str | None, connection: int) -> bool:
+        """Whether the recording of `sensor`'s connection, which begins now, holds its start-up exchange: its
+        first bytes, read ahead (a chunk or two), are replies or scans."""
+        head = bytearray()
+        for chunk in self.log.messages(start_ns=self.clock.monotonic_ns(), end_ns=self.window.end_ns,
+                                       topics=[lidar_topic(sensor)]):
             assert isinstance(chunk, LidarChunk)
-            done = decided[chunk.sensor]
-            if chunk.connection in done:
+            if chunk.connection != connection:
                 continue
-            head = heads.setdefault((chunk.sensor, chunk.connection), bytearray())
             head += chunk.data
-            verdict = startup_recorded(recorded[chunk.sensor].protocol, bytes(head))
-            if verdict is not None or len(head) >= STARTUP_HEAD_BYTES:
-                done[chunk.connection] = bool(verdict)
-                del heads[(chunk.sensor, chunk.connection)]
-        return decided
+            verdict = startup_recorded(protocol, bytes(head))
+            if verdict is not None:
+                return verdict
+            if len(head) >= STARTUP_HEAD_BYTES:
+                break
+        return False
 
     # ------------------------------------------------------------------------------------------- run
     def run(self, writer: Any = None) -> FastResult:
@@ -251,11 +247,11 @@ class FastReplay:
         self._no_can = VehicleStateTracker(config.vehicle, config.freshness)
         fallback_ns = seconds_to_ns(config.daemon.fallback_cycle_s)
         self.cycle_timer = CycleTimer(fallback_ns)
-        start = self.window.start_ns
-        if nav.planning is not None:
-            self.timers.at(start, self._cycle_task)
+        start = self._tasks_start()
         self._health_next_ns = 0
         self.timers.at(start, self._health_task)
+        if nav.planning is not None:
+            self.timers.at(start, self._cycle_task)
         self.dashboard_period_ns = seconds_to_ns(1.0 / config.daemon.dashboard_hz)
         self._dashboard_builder: Any = None
         self._dashboard_shown = -1
@@ -275,6 +271,17 @@ class FastReplay:
         for link in links.values():
             link.finish()
         return self._final()
+
+    def _tasks_start(self) -> int:
+        """When the daemon's own tasks (cycles, health, dashboard) begin: where the recorded daemon's did, known
+        from its first health message (published as they start), when the window holds it; else at the
+        window's start (a log from `atlascar2 record` or an import)."""
+        topic = f"{self.prefix}/health"
+        if topic in {info.topic for info in self.log.channels().values()}:
+            for record in self.log.messages(start_ns=self.window.start_ns, end_ns=self.window.end_ns,
+                                            topics=[topic]):
+                return record.recv_ns
+        return self.window.start_ns
 
     def _inputs(self, topics: list[str]) -> Iterator[Any]:
         if not topics:
@@ -385,3 +392,36 @@ class FastReplay:
             self._dashboard_shown = latest.seq
             self._publish(self._dashboard_builder.build(latest, wall))
         self.timers.at(now + self.dashboard_period_ns, self._dashboard_task)
+
+
+REPLAY_METADATA = "atlascar2.replay"
+
+
+def replay_to_file(log: DriveLog, config: AppConfig, output: str | Path | None, *, start_s: float | None = None,
+                   end_s: float | None = None, dashboard: bool = False, config_source: str | None = None,
+                   overrides: list[str] | None = None, keys: tuple[str, ...] | None = None) -> FastResult:
+    """Replay `log` and, with `output`, write what the daemon published into a drive log of its own: the
+    published keys, the configuration replayed with, and `atlascar2.replay` (the log replayed, the `--set`
+    changes, the counts). Nothing in it depends on the host or the hour: the same log, configuration and
+    window give the same bytes."""
+    from daemon.core.config import dump_config
+    from daemon.recording.writer import DriveLogWriter
+
+    replay = FastReplay(log, config, start_s=start_s, end_s=end_s, dashboard=dashboard, keys=keys)
+    if output is None:
+        return replay.run()
+    recording = log.recording
+    start_wall = recording.get("start_wall_ns", "")
+    writer = DriveLogWriter(output, config_yaml=dump_config(config), config_source=config_source,
+                            clock=recording.get("clock", "monotonic"),  # type: ignore[arg-type]  # the log's own
+                            start_wall_ns=int(start_wall) if start_wall.isdigit() else None, fsync=False,
+                            session=f"replay of {recording.get('session', '')}".strip())
+    try:
+        result = replay.run(writer)
+        writer.add_metadata(REPLAY_METADATA, {
+            "log": ", ".join(str(f.path) for f in log.files), "overrides": json.dumps(overrides or []),
+            "window_ns": f"{replay.window.start_ns}-{replay.window.end_ns}", "summary": result.summary(),
+            "notes": json.dumps(result.notes)})
+    finally:
+        writer.close()
+    return result

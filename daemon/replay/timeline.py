@@ -15,6 +15,7 @@ so `position(host_ns(r)) >= r`: an instant asked for at the time given for it is
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import math
 from dataclasses import dataclass
 from typing import Any
@@ -145,10 +146,8 @@ class Timeline:
                 return
             event = self._event()
             timeout = None if target is None else (target - current) / NS_PER_S
-            try:
+            with contextlib.suppress(TimeoutError):
                 await asyncio.wait_for(event.wait(), timeout)
-            except TimeoutError:
-                pass
 
     def _event(self) -> asyncio.Event:
         if self._changed is None or self._changed.is_set():

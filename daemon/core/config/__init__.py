@@ -27,6 +27,7 @@ from daemon.core.config.schema import (
 
 __all__ = [
     "AppConfig", "Assist", "Attractor", "Can", "Coverage", "Freshness", "Fusion", "Grid", "Hypotheses", "Length",
-    "Logging", "Mounting", "Obd", "Planner", "Recording", "Sensor", "Service", "SpeedAdvice", "Vehicle", "Weights", "Zenoh",
+    "Logging", "Mounting", "Obd", "Planner", "Recording", "Sensor", "Service", "SpeedAdvice", "Vehicle", "Weights",
+    "Zenoh",
     "dump_config", "load_config", "parse_config",
 ]

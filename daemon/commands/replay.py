@@ -4,7 +4,7 @@ through the daemon's runtime on recorded time (docs/replay.md).
     atlascar2 replay drive.mcap --config car.yaml                     # HIL: emulators + CAN bus, original timing
     atlascar2 replay drive.mcap --fast -o out.mcap                    # the decisions, as fast as the CPU allows
     atlascar2 replay drive.mcap --fast --compare ref.mcap             # exit 1 on any difference
-    atlascar2 replay drive.mcap --fast --set planner.hypotheses.count=41 -o what_if.mcap
+    atlascar2 replay drive.mcap --fast --set planner.hypotheses.steering_step_deg=1.5 -o what_if.mcap
 
 Exit status: 0; 1 when `--compare` found differences (or HIL replay failed on the way); 2 for a usage, log or
 configuration error (nothing replayed).
@@ -38,8 +38,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--compare", metavar="REF", help="--fast: compare decisions and warnings with REF (a "
                         "drive log: a recording or an earlier replay's output); exit 1 on any difference")
     parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY.PATH=VALUE",
-                        help="--fast: change a setting for this replay, e.g. planner.hypotheses.count=41 "
-                             "(repeatable; YAML values)")
+                        help="change a setting for this replay, e.g. planner.hypotheses.steering_step_deg=1.5 (repeatable; "
+                             "YAML values)")
     parser.add_argument("--tolerance", action="append", default=[], metavar="FIELD=ABS",
                         help="--compare: absolute tolerance of one float field (a decision field or a warning "
                              "figure), e.g. min_dist_to_obstacles_m=0.005 (repeatable)")
@@ -62,6 +62,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--interface", help="HIL: python-can interface for the CAN frames (socketcan: vcan* only; "
                         "default: the configuration's)")
     parser.add_argument("--channel", help="HIL: CAN channel (default: the configuration's)")
+    parser.add_argument("--bus", help="HIL: the log's CAN bus to play (default: the configuration's channel, or "
+                                      "the log's only bus)")
+    parser.add_argument("--socketcand", metavar="HOST:PORT",
+                        help="HIL: also serve the replayed bus over socketcand on this loopback endpoint, for a "
+                             "daemon in another process")
+    parser.add_argument("--daemon-config", metavar="FILE",
+                        help="HIL: write the configuration the daemon should run with here (where it finds the "
+                             "emulators and the bus)")
     parser.add_argument("--no-progress", action="store_true", help="no progress line")
     parser.set_defaults(func=run)
 
@@ -69,15 +77,17 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     if not args.fast:
         fast_only = [flag for flag, given in (("-o", args.output), ("--compare", args.compare),
-                                              ("--set", args.overrides), ("--dashboard", args.dashboard))
-                     if given]
+                                              ("--dashboard", args.dashboard)) if given]
         if fast_only:
-            print(f"{PROG}: {', '.join(fast_only)} need --fast (HIL replay feeds a daemon of its own)", file=sys.stderr)
+            print(f"{PROG}: {', '.join(fast_only)}: need --fast (HIL replay serves a daemon of its own)",
+                  file=sys.stderr)
             return 2
         return _hil(args)
     hil_only = [flag for flag, given in (("--speed", args.speed != 1.0), ("--loop", args.loop),
                                          ("--no-wait", args.no_wait), ("--interface", args.interface),
-                                         ("--channel", args.channel)) if given]
+                                         ("--channel", args.channel), ("--bus", args.bus),
+                                         ("--socketcand", args.socketcand),
+                                         ("--daemon-config", args.daemon_config)) if given]
     if hil_only:
         print(f"{PROG}: {', '.join(hil_only)}: for HIL replay only, not with --fast", file=sys.stderr)
         return 2
@@ -86,13 +96,25 @@ def run(args: argparse.Namespace) -> int:
 
 def _hil(args: argparse.Namespace) -> int:
     import asyncio
+    import importlib
+    from pathlib import Path
 
-    from daemon.replay.hil import HilOptions, run_hil_command  # type: ignore[attr-defined]  # engineer H's entry
-
-    options = HilOptions(speed=args.speed, start_s=args.start, end_s=args.end, loop=args.loop, wait=not args.no_wait)
+    socketcand = None
+    if args.socketcand is not None:
+        host, _, port = args.socketcand.rpartition(":")
+        if not host or not port.isdigit() or not 0 < int(port) < 65536:
+            print(f"{PROG}: --socketcand {args.socketcand!r}: expected HOST:PORT on loopback", file=sys.stderr)
+            return 2
+        socketcand = (host, int(port))
+    # daemon.replay.hil's entry point (its options and run_hil_command) is the HIL replay's; typed there
+    hil: Any = importlib.import_module("daemon.replay.hil")
+    options = hil.HilOptions(speed=args.speed, start_s=args.start, end_s=args.end, loop=args.loop,
+                             wait=not args.no_wait, can_bus=args.bus, serve_socketcand=socketcand,
+                             overrides=tuple(args.overrides),
+                             daemon_config_out=None if args.daemon_config is None else Path(args.daemon_config))
     try:
-        code: int = asyncio.run(run_hil_command(args.log, args.config, options, interface=args.interface,
-                                                channel=args.channel, progress=not args.no_progress))
+        code: int = asyncio.run(hil.run_hil_command(args.log, args.config, options, interface=args.interface,
+                                                    channel=args.channel, progress=not args.no_progress))
     except KeyboardInterrupt:
         return 0
     return code
@@ -139,6 +161,9 @@ def _fast(args: argparse.Namespace) -> int:
     except ValueError as exc:  # an empty window, an empty log
         print(f"{PROG}: {args.log}: {exc}", file=sys.stderr)
         return 2
+    except OSError as exc:  # a log, a reference or an output that cannot be opened
+        print(f"{PROG}: {exc.filename or args.log}: {exc.strerror or exc}", file=sys.stderr)
+        return 2
 
 
 def _fast_run(args: argparse.Namespace, tolerances: Any) -> int:
@@ -172,15 +197,18 @@ def _fast_run(args: argparse.Namespace, tolerances: Any) -> int:
         return 0
     from daemon.replay.compare import compare_runs
 
-    differences = compare_runs(reference, result.outputs, tolerances)
+    comparison = compare_runs(reference, result.outputs, tolerances)
+    differences = comparison.differences
     origin = log.start_ns or 0
     for difference in differences[:MAX_SHOWN_DIFFERENCES]:
         print(difference.describe(origin))
     if len(differences) > MAX_SHOWN_DIFFERENCES:
         print(f"... and {len(differences) - MAX_SHOWN_DIFFERENCES} more")
-    compared = sum(1 for key, _, _ in reference if key == "decision")
+    compared = comparison.reference_decisions
     if not differences:
         print(f"no differences: {compared} reference decisions and their warnings agree with the replay")
         return 0
-    print(f"{len(differences)} differences against {args.compare} ({compared} reference decisions)")
+    print(f"{len(differences)} differences against {args.compare}: of {compared} reference decisions "
+          f"{len(comparison.pairs)} paired with the replay's {comparison.replayed_decisions}, "
+          f"{comparison.agreeing} agreeing in every field")
     return 1

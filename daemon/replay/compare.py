@@ -1,8 +1,8 @@
 """Two runs' decisions and warnings, compared: what a process-replay regression test reports.
 
-    tolerances = Tolerances(floats={"min_dist_to_obstacles_m": 0.01}, time_s=0.002)
-    differences = compare_runs(reference, replayed, tolerances)   # [(key, publish ns, JSON payload)] each
-    for d in differences: print(d.describe(log_start_ns))
+    comparison = compare_runs(reference, replayed, Tolerances())  # [(key, publish ns, JSON payload)] each
+    for d in comparison.differences: print(d.describe(log_start_ns))
+    compare_runs(live_recording, replayed, ROUND_TRIP)             # a live run against its replay
 
 Decisions are paired by what made them: a trigger scan's decision by its trigger sensor and that scan's
 receive time (`trigger_recv_ns`, recorded exactly), a `timer` decision by its stamp within `time_s`. Paired
@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import json
 import math
-from collections import defaultdict
+from collections import defaultdict, deque
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
@@ -34,6 +34,9 @@ Output = tuple[str, int, bytes]
 IGNORED_DECISION_FIELDS = frozenset({"version", "stamp_ns", "wall_ns", "seq", "compute_ms", "trigger_recv_ns"})
 AGE_FIELDS = frozenset({"ages_s", "sensors_left_out"})
 COMPARED_KEYS = ("decision", "warnings")
+AGE_ROUNDING_S = 1e-4
+LATE_MS = 1.0
+"""A decision planned this long after its trigger scan says so in its difference (a loaded live machine)."""
 
 
 @dataclass(frozen=True)
@@ -49,6 +52,12 @@ class Tolerances:
 
     def of(self, name: str) -> float:
         return self.floats.get(name, self.default_float)
+
+
+ROUND_TRIP = Tolerances(floats={"min_dist_to_obstacles_m": 0.005}, time_s=0.01)
+"""A live run against its fast replay (docs/replay.md): the live cycle plans when its loop gets to the trigger
+scan, the replay at the scan's receive time; the clearance (motion-compensated to the planning time) moves by
+up to a few mm in that, and timer cycles and warning changes shift by the loop's latency."""
 
 
 @dataclass(frozen=True)
@@ -69,14 +78,29 @@ def outputs_of(records: Iterable[Any]) -> list[Output]:
     return [(record.key.rsplit("/", 1)[-1], record.recv_ns, record.payload) for record in records]
 
 
-def compare_runs(reference: Iterable[Output], replayed: Iterable[Output], tolerances: Tolerances) -> list[Difference]:
-    """Every difference in decisions and warnings between two runs, in time order."""
+@dataclass
+class Comparison:
+    differences: list[Difference]
+    """Every difference, in time order: empty when the runs agree."""
+    pairs: list[tuple[dict[str, Any], dict[str, Any], list[str]]]
+    """(reference decision, replayed decision, how they differ) of every paired decision."""
+    reference_decisions: int = 0
+    replayed_decisions: int = 0
+
+    @property
+    def agreeing(self) -> int:
+        """Paired decisions with no difference."""
+        return sum(1 for _, _, texts in self.pairs if not texts)
+
+
+def compare_runs(reference: Iterable[Output], replayed: Iterable[Output], tolerances: Tolerances) -> Comparison:
+    """Every difference in decisions and warnings between two runs, in time order, and the paired decisions."""
     ref = _by_key(reference)
     new = _by_key(replayed)
-    differences = _decisions(ref["decision"], new["decision"], tolerances)
+    differences, pairs = _decisions(ref["decision"], new["decision"], tolerances)
     differences += _warnings(ref["warnings"], new["warnings"], tolerances)
     differences.sort(key=lambda d: d.at_ns)
-    return differences
+    return Comparison(differences, pairs, len(ref["decision"]), len(new["decision"]))
 
 
 def _by_key(outputs: Iterable[Output]) -> dict[str, list[dict[str, Any]]]:
@@ -88,38 +112,45 @@ def _by_key(outputs: Iterable[Output]) -> dict[str, list[dict[str, Any]]]:
 
 
 # ---------------------------------------------------------------------------------------------- decisions
-def _decisions(ref: list[dict[str, Any]], new: list[dict[str, Any]], tol: Tolerances) -> list[Difference]:
+def _decisions(ref: list[dict[str, Any]], new: list[dict[str, Any]],
+               tol: Tolerances) -> tuple[list[Difference], list[tuple[dict[str, Any], dict[str, Any], list[str]]]]:
     out: list[Difference] = []
-    by_scan = {(d["trigger"], d["trigger_recv_ns"]): d for d in new if d.get("trigger_recv_ns") is not None}
+    pairs: list[tuple[dict[str, Any], dict[str, Any], list[str]]] = []
+    by_scan: dict[tuple[str, int], deque[dict[str, Any]]] = defaultdict(deque)
+    for d in new:
+        if d.get("trigger_recv_ns") is not None:
+            by_scan[(d["trigger"], d["trigger_recv_ns"])].append(d)  # a coalesced trigger may decide twice
     new_timers = [d for d in new if d.get("trigger_recv_ns") is None]
     used_timers: set[int] = set()
-    paired_scans: set[tuple[str, int]] = set()
     window_ns = round(tol.time_s * NS_PER_S)
     for old in ref:
         scan = old.get("trigger_recv_ns")
         if scan is not None:
-            match = by_scan.get((old["trigger"], scan))
-            if match is not None:
-                paired_scans.add((old["trigger"], scan))
+            waiting = by_scan.get((old["trigger"], scan))
+            match = waiting.popleft() if waiting else None
         else:
             match = _nearest(old["stamp_ns"], new_timers, used_timers, window_ns)
         if match is None:
             out.append(Difference("decision", old["stamp_ns"], f"{_name(old)} only in the reference"))
             continue
-        out += [Difference("decision", old["stamp_ns"], f"{_name(old)} {text}") for text in _fields(old, match, tol)]
+        texts = _fields(old, match, tol)
+        pairs.append((old, match, texts))
+        out += [Difference("decision", old["stamp_ns"], f"{_name(old)} {text}") for text in texts]
     for index, d in enumerate(new_timers):
         if index not in used_timers:
             out.append(Difference("decision", d["stamp_ns"], f"{_name(d)} only in the replay"))
-    for key, d in by_scan.items():
-        if key not in paired_scans:
-            out.append(Difference("decision", d["stamp_ns"], f"{_name(d)} only in the replay"))
-    return out
+    for waiting in by_scan.values():
+        out += [Difference("decision", d["stamp_ns"], f"{_name(d)} only in the replay") for d in waiting]
+    return out, pairs
 
 
 def _name(d: dict[str, Any]) -> str:
-    if d.get("trigger_recv_ns") is not None:
-        return f"of the {d['trigger']} scan received at {d['trigger_recv_ns']} ns"
-    return f"timer decision at {d['stamp_ns']} ns"
+    scan = d.get("trigger_recv_ns")
+    if scan is None:
+        return f"timer decision at {d['stamp_ns']} ns"
+    late = (d["stamp_ns"] - scan) / 1e6
+    return f"of the {d['trigger']} scan received at {scan} ns" + (f" (planned {late:.1f} ms after it)"
+                                                                  if late >= LATE_MS else "")
 
 
 def _nearest(stamp: int, candidates: list[dict[str, Any]], used: set[int], window_ns: int) -> dict[str, Any] | None:
@@ -145,7 +176,7 @@ def _fields(old: dict[str, Any], new: dict[str, Any], tol: Tolerances) -> list[s
             continue
         a, b = old.get(name), new.get(name)
         if name in AGE_FIELDS:
-            texts += _ages(name, a or {}, b or {}, tol.time_s)
+            texts += _ages(name, _sweeps(old, a), _sweeps(new, b), tol.time_s)
         elif name == "sensors_used":
             if sorted(a or []) != sorted(b or []):
                 texts.append(f"sensors_used {a} != {b}")
@@ -154,11 +185,20 @@ def _fields(old: dict[str, Any], new: dict[str, Any], tol: Tolerances) -> list[s
     return texts
 
 
+def _sweeps(decision: dict[str, Any], ages: dict[str, float | None] | None) -> dict[str, float | None]:
+    """Ages (planning time minus a sweep) as the sweeps' own times, s: what the inputs were, whenever the
+    cycle ran (a live cycle runs when the loop gets to it, a replayed one at its trigger's receive time)."""
+    at = decision["stamp_ns"] / NS_PER_S
+    return {sensor: None if age is None else at - age for sensor, age in (ages or {}).items()}
+
+
 def _ages(name: str, a: dict[str, Any], b: dict[str, Any], time_s: float) -> list[str]:
     if set(a) != set(b):
         return [f"{name} sensors {sorted(a)} != {sorted(b)}"]
-    return [f"{name}[{sensor}] {a[sensor]!r} != {b[sensor]!r}" for sensor in sorted(a)
-            if not _same(a[sensor], b[sensor], time_s)]
+    # ages are rounded to 0.1 ms in the messages
+    return [f"{name}[{sensor}]: sweeps {a[sensor] - b[sensor]:+.4f} s apart" if a[sensor] is not None
+            and b[sensor] is not None else f"{name}[{sensor}] {a[sensor]!r} != {b[sensor]!r}"
+            for sensor in sorted(a) if not _same(a[sensor], b[sensor], time_s + AGE_ROUNDING_S)]
 
 
 def _same(a: Any, b: Any, tolerance: float) -> bool:

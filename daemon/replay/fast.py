@@ -47,6 +47,8 @@ from daemon.runtime.messages import Message, encode
 from daemon.runtime.navigator import Navigator, Outputs
 from daemon.runtime.schedule import CycleTimer
 from drivers.obd2.state import VehicleState, VehicleStateTracker
+from drivers.sick.errors import SickError
+from drivers.sick.ldmrs.framing import DATA_TYPE_REPLY, LdmrsFramer
 from drivers.sick.link import ReceivedScan, StateChange
 
 log = logging.getLogger(__name__)
@@ -54,7 +56,7 @@ log = logging.getLogger(__name__)
 HEALTH_POLL_NS = 100_000_000
 """The service's health task looks every 0.1 s (and publishes at `health_hz` or on a change)."""
 STARTUP_HEAD_BYTES = 65536
-"""A connection whose first 64 KiB show neither a reply nor scans is streamed without a start-up."""
+"""A connection whose first 64 KiB show no reply is streamed without a start-up."""
 
 
 @dataclass
@@ -82,6 +84,23 @@ class FastResult:
                 f"({self.degraded} degraded), {self.holds} without a decision, {self.cycle_errors} failed; "
                 + ", ".join(f"{n} {c} scans" for n, c in self.scans.items())
                 + f"; {self.can_frames} CAN frames")
+
+
+def _ldmrs_reply_in(head: bytes) -> bool:
+    """Whether an LD-MRS connection's first bytes hold a command reply: its start-up was recorded. An LD-MRS
+    streams to a client from the moment it connects, so replies may follow scans (a device that was hung
+    sends what it had queued first); a recording without the start-up (a bag, a capture) holds none."""
+    framer = LdmrsFramer()
+    framer.feed(head)
+    while True:
+        try:
+            frame = framer.next_frame()
+        except SickError:
+            continue
+        if frame is None:
+            return False
+        if frame.data_type == DATA_TYPE_REPLY:
+            return True
 
 
 class _Timers:
@@ -224,9 +243,13 @@ class FastReplay:
             if chunk.connection != connection:
                 continue
             head += chunk.data
-            verdict = startup_recorded(protocol, bytes(head))
-            if verdict is not None:
-                return verdict
+            if protocol == "ldmrs":
+                if _ldmrs_reply_in(bytes(head)):
+                    return True
+            else:
+                verdict = startup_recorded(protocol, bytes(head))
+                if verdict is not None:
+                    return verdict
             if len(head) >= STARTUP_HEAD_BYTES:
                 break
         return False

@@ -18,8 +18,22 @@ $(STAMP): $(BIN)/python pyproject.toml
 	$(BIN)/python -m pip install --quiet -e '.[test]'
 	@touch $@
 
+# `make demo DEMO=replay`: the sample drive log of tests/data replayed fast (docs/replay.md): its decisions, the
+# same again compared (no differences), and what a changed setting would have decided (exit 1 expected).
+DEMO   ?= live
+SAMPLE := tests/data/sample_drive.mcap
 demo: $(STAMP)
+ifeq ($(DEMO),replay)
+	@tmp=$$(mktemp -d) && trap 'rm -rf "$$tmp"' EXIT && set -e && \
+	  $(BIN)/atlascar2 log-info $(SAMPLE) && \
+	  $(BIN)/atlascar2 replay $(SAMPLE) --fast -o "$$tmp/replayed.mcap" && \
+	  $(BIN)/atlascar2 replay $(SAMPLE) --fast --compare "$$tmp/replayed.mcap" && \
+	  echo "== what would a far-right attractor have decided? (planner.attractor.y_m=-6.0)" && \
+	  { $(BIN)/atlascar2 replay $(SAMPLE) --fast --compare "$$tmp/replayed.mcap" --set planner.attractor.y_m=-6.0 \
+	    --show 12 || [ $$? -eq 1 ]; }
+else
 	$(BIN)/atlascar2 demo --config config/loopback.yaml --seconds 20
+endif
 
 # Static checks first (seconds), then the suite: ruff, mypy and the import contracts of docs/architecture.md.
 # -X faulthandler (and PYTHONFAULTHANDLER for the processes tests start): a native crash, even at exit,

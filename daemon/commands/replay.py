@@ -19,7 +19,6 @@ from typing import Any
 from daemon.core.limits import number_arg
 
 PROG = "atlascar2 replay"
-MAX_SHOWN_DIFFERENCES = 50
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -38,8 +37,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--compare", metavar="REF", help="--fast: compare decisions and warnings with REF (a "
                         "drive log: a recording or an earlier replay's output); exit 1 on any difference")
     parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY.PATH=VALUE",
-                        help="change a setting for this replay, e.g. planner.hypotheses.steering_step_deg=1.5 (repeatable; "
-                             "YAML values)")
+                        help="change a setting for this replay, e.g. planner.hypotheses.steering_step_deg=1.5 "
+                             "(repeatable; YAML values)")
     parser.add_argument("--tolerance", action="append", default=[], metavar="FIELD=ABS",
                         help="--compare: absolute tolerance of one float field (a decision field or a warning "
                              "figure), e.g. min_dist_to_obstacles_m=0.005 (repeatable)")
@@ -48,6 +47,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--time-tolerance", type=number_arg(0.0, 10.0), default=0.0, metavar="S",
                         help="--compare: how far apart timer decisions and warning changes may be to pair, and "
                              "ages may differ, s (default 0: replay against replay is exact)")
+    parser.add_argument("--show", type=number_arg(0, 1_000_000, integer=True), default=50, metavar="N",
+                        help="--compare: print at most N differences (default 50; all are counted)")
+    parser.add_argument("--verbose", action="store_true", help="--fast: also the links' log lines (INFO)")
     parser.add_argument("--start", type=number_arg(0.0, 1e9), default=None, metavar="S",
                         help="begin S seconds after the log's start")
     parser.add_argument("--end", type=number_arg(0.0, 1e9), default=None, metavar="S",
@@ -167,12 +169,15 @@ def _fast(args: argparse.Namespace) -> int:
 
 
 def _fast_run(args: argparse.Namespace, tolerances: Any) -> int:
+    import logging
     import time
 
     from daemon.recording.reader import DriveLog
     from daemon.replay.config import replay_config
     from daemon.replay.fast import replay_to_file
 
+    if not args.verbose:  # each recorded connect and start-up would be logged again: warnings only
+        logging.getLogger("drivers").setLevel(logging.WARNING)
     log = DriveLog.open(args.log)
     for damage in log.damage:
         print(f"{PROG}: {damage}; replaying what comes before it", file=sys.stderr)
@@ -200,10 +205,11 @@ def _fast_run(args: argparse.Namespace, tolerances: Any) -> int:
     comparison = compare_runs(reference, result.outputs, tolerances)
     differences = comparison.differences
     origin = log.start_ns or 0
-    for difference in differences[:MAX_SHOWN_DIFFERENCES]:
+    shown = int(args.show)
+    for difference in differences[:shown]:
         print(difference.describe(origin))
-    if len(differences) > MAX_SHOWN_DIFFERENCES:
-        print(f"... and {len(differences) - MAX_SHOWN_DIFFERENCES} more")
+    if len(differences) > shown:
+        print(f"... and {len(differences) - shown} more")
     compared = comparison.reference_decisions
     if not differences:
         print(f"no differences: {compared} reference decisions and their warnings agree with the replay")

@@ -135,7 +135,8 @@ def _decisions(ref: list[dict[str, Any]], new: list[dict[str, Any]],
             continue
         texts = _fields(old, match, tol)
         pairs.append((old, match, texts))
-        out += [Difference("decision", old["stamp_ns"], f"{_name(old)} {text}") for text in texts]
+        if texts:
+            out.append(Difference("decision", old["stamp_ns"], f"{_name(old)}: {'; '.join(texts)}"))
     for index, d in enumerate(new_timers):
         if index not in used_timers:
             out.append(Difference("decision", d["stamp_ns"], f"{_name(d)} only in the replay"))

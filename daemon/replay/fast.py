@@ -46,6 +46,9 @@ from daemon.replay.timeline import Window
 from daemon.runtime.messages import Message, encode
 from daemon.runtime.navigator import Navigator, Outputs
 from daemon.runtime.schedule import CycleTimer
+from drivers.obd2.errors import ObdFrameError
+from drivers.obd2.guard import RESPONSE_IDS
+from drivers.obd2.replay import recorded_obd_speed
 from drivers.obd2.state import VehicleState, VehicleStateTracker
 from drivers.sick.errors import SickError
 from drivers.sick.ldmrs.framing import DATA_TYPE_REPLY, LdmrsFramer
@@ -140,6 +143,7 @@ class _RecordedVehicle:
         self.tracker.obd_status = "recorded" if self.obd else "disabled"
         filters = receive_filters(self.decoder.frame_ids, obd=self.obd)
         self._filters = [(f["can_id"], f["can_mask"]) for f in filters]
+        self._passes: dict[int, bool] = {}
         self.frames = 0
         self.obd_errors = 0
 
@@ -148,13 +152,13 @@ class _RecordedVehicle:
         if msg.is_extended_id:
             return False
         arbitration_id = msg.arbitration_id
-        return any(arbitration_id & mask == can_id & mask for can_id, mask in self._filters)
+        verdict = self._passes.get(arbitration_id)
+        if verdict is None:
+            verdict = self._passes[arbitration_id] = any(arbitration_id & mask == can_id & mask
+                                                         for can_id, mask in self._filters)
+        return verdict
 
     def receive(self, msg: Any) -> None:
-        from drivers.obd2.errors import ObdFrameError
-        from drivers.obd2.guard import RESPONSE_IDS
-        from drivers.obd2.replay import recorded_obd_speed
-
         if not self.passes(msg):
             return
         self.frames += 1

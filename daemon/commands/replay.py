@@ -189,6 +189,11 @@ def _fast_run(args: argparse.Namespace, tolerances: Any) -> int:
         ref_log = DriveLog.open(args.compare)
         prefix = config.zenoh.key_prefix
         reference = outputs_of(ref_log.messages(topics=[f"{prefix}/decision", f"{prefix}/warnings"]))
+        if not reference:
+            print(f"{PROG}: --compare {args.compare}: it holds no decisions or warnings under {prefix}/ to compare "
+                  "with (a log from `atlascar2 record` has none: record with `run --record`, or replay it with "
+                  "-o first)", file=sys.stderr)
+            return 2
     started = time.perf_counter()
     result = replay_to_file(log, config, args.output, start_s=args.start, end_s=args.end, dashboard=args.dashboard,
                             config_source=args.config, overrides=args.overrides)

@@ -16,8 +16,10 @@ crash costs the chunk that was being filled, nothing else. `DriveLog.open(..., s
 
 from __future__ import annotations
 
+import bisect
 import heapq
 import io
+import operator
 import os
 import struct
 import zlib
@@ -242,19 +244,30 @@ class DriveLog:
         heap: list[tuple[int, int, int, int, ChannelInfo, Message]] = []
         streams: dict[int, IO[bytes]] = {}
         try:
-            for chunk_start, index, ref in refs:
+            for number, (chunk_start, index, ref) in enumerate(refs):
                 while heap and heap[0][0] < chunk_start:
                     item = heapq.heappop(heap)
                     yield item[4], item[5]
                 if index not in streams:
                     streams[index] = open(self.files[index].path, "rb")  # noqa: SIM115  # closed below
-                for position, (info, record) in enumerate(self._chunk_records(index, streams[index], ref)):
-                    if (start_ns is not None and record.log_time < start_ns) or (
-                            end_ns is not None and record.log_time >= end_ns):
-                        continue
-                    if wanted is not None and info.topic not in wanted:
-                        continue
-                    heapq.heappush(heap, (record.log_time, index, ref.offset, position, info, record))
+                items = [(record.log_time, index, ref.offset, position, info, record)
+                         for position, (info, record) in enumerate(self._chunk_records(index, streams[index], ref))
+                         if (start_ns is None or record.log_time >= start_ns)
+                         and (end_ns is None or record.log_time < end_ns)
+                         and (wanted is None or info.topic in wanted)]
+                if heap:
+                    for item in items:
+                        heapq.heappush(heap, item)
+                    continue
+                # Nothing waits: this chunk's messages before the next chunk's start go out in order without the
+                # heap (a stable sort keeps the chunk's order for equal times); the rest wait for that chunk.
+                items.sort(key=_LOG_TIME)
+                cut = len(items) if number + 1 == len(refs) else bisect.bisect_left(
+                    items, refs[number + 1][0], key=_LOG_TIME)
+                for item in items[:cut]:
+                    yield item[4], item[5]
+                for item in items[cut:]:
+                    heapq.heappush(heap, item)
             while heap:
                 item = heapq.heappop(heap)
                 yield item[4], item[5]
@@ -305,6 +318,7 @@ class DriveLog:
 
 
 _MESSAGE_HEAD = struct.Struct("<HIQQ")
+_LOG_TIME = operator.itemgetter(0)
 
 
 def _chunk_messages(chunk: Chunk) -> list[McapRecord]:

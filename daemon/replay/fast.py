@@ -111,14 +111,14 @@ class _Timers:
 
     def __init__(self, clock: ManualClock) -> None:
         self.clock = clock
-        self._heap: list[tuple[int, int, Callable[[], None]]] = []
+        self.heap: list[tuple[int, int, Callable[[], None]]] = []
         self._order = itertools.count()
 
     def at(self, at_ns: int, callback: Callable[[], None]) -> None:
-        heapq.heappush(self._heap, (at_ns, next(self._order), callback))
+        heapq.heappush(self.heap, (at_ns, next(self._order), callback))
 
     def run_until(self, limit_ns: int) -> None:
-        heap, clock = self._heap, self.clock
+        heap, clock = self.heap, self.clock
         while heap and heap[0][0] <= limit_ns:
             at_ns, _, callback = heapq.heappop(heap)
             if at_ns > clock.monotonic_ns():
@@ -284,16 +284,17 @@ class FastReplay:
         self._dashboard_shown = -1
         self.timers.at(start + self.dashboard_period_ns, self._dashboard_task)
         topics = [lidar_topic(n) for n in links] + ([can_topic(bus)] if bus is not None else [])
-        clock, timers = self.clock, self.timers
-        for message in self._inputs(topics):
+        clock, timers, deadlines, vehicle = self.clock, self.timers, self.timers.heap, self.vehicle
+        for message in self._inputs(topics):  # tens of thousands a second of drive: kept lean
             t = message.recv_ns
-            timers.run_until(t)
+            if deadlines and deadlines[0][0] <= t:
+                timers.run_until(t)
             if t > clock.monotonic_ns():
                 clock.set(t)
             if isinstance(message, LidarChunk):
                 links[message.sensor].receive(message)
-            elif isinstance(message, CanFrame) and self.vehicle is not None:
-                self.vehicle.receive(message.message)
+            elif vehicle is not None and isinstance(message, CanFrame):
+                vehicle.receive(message.message)
         timers.run_until(self.window.end_ns - 1)
         for link in links.values():
             link.finish()

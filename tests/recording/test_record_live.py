@@ -81,6 +81,12 @@ async def test_a_record_session_keeps_every_lidar_byte_and_can_frame_with_the_co
     # an LMS start-up is recorded: the first bytes of a CoLa-B connection are replies, not scans
     first = next(m for m in log.messages(topics=["/lidar/lms_left/rx"]) if isinstance(m, LidarChunk))
     assert first.data.startswith(b"\x02\x02\x02\x02") and b"sSN" not in first.data[:20]
+    # what `record` wrote replays fast to decisions: each start-up run again from its recorded replies
+    from daemon.replay.fast import FastReplay
+
+    result = FastReplay(log, config).run()
+    assert result.decisions > 20 and not result.failed_startups, result.summary()
+    assert all(count == 1 for count in result.startups.values()), result.startups
 
 
 async def test_rotation_by_duration_from_the_recording_section(tmp_path: Path) -> None:

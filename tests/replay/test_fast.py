@@ -155,6 +155,14 @@ def test_fast_only_flags_need_fast_and_a_missing_log_is_named(tmp_path: Path,
     assert "nope.mcap" in capsys.readouterr().err
     assert main(["replay", str(SAMPLE), "--fast", "-o", str(SAMPLE)]) == 2
     assert "is the log being replayed" in capsys.readouterr().err
+    inputs_only = tmp_path / "inputs.mcap"  # a log as `atlascar2 record` writes it: nothing to compare with
+    from daemon.recording.writer import DriveLogWriter
+
+    writer = DriveLogWriter(inputs_only, fsync=False)
+    writer.write_json("other/decision", b"{}", 1)
+    writer.close()
+    assert main(["replay", str(SAMPLE), "--fast", "--end", "1", "--compare", str(inputs_only)]) == 2
+    assert "holds no decisions or warnings" in capsys.readouterr().err
 
 
 # ------------------------------------------------------------------------------------------------ bags

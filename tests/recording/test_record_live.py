@@ -17,6 +17,7 @@ import signal
 import subprocess
 import sys
 import types
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -50,29 +51,40 @@ def _config_file(tmp_path: Path, **recording: Any) -> Path:
     return path
 
 
-async def _session(config: AppConfig, path: Path, seconds: float) -> Any:
+async def _session(config: AppConfig, path: Path, enough: Callable[[RecordSession], bool]) -> Any:
+    """Record the emulated car until `enough(session)` (bounded: a loaded machine may first load kernels)."""
     clock = SystemClock()
     rig = EmulatedCar(config, Scenario(faults=()), clock)
     await rig.start()
     rig.go(clock.monotonic_ns())
+    session = RecordSession(config, path, clock=clock, config_source="record.yaml")
+    task = asyncio.create_task(session.run())
     try:
-        session = RecordSession(config, path, clock=clock, config_source="record.yaml")
-        status = await session.run(seconds)
+        deadline = asyncio.get_running_loop().time() + 60 * machine_slowdown()
+        while not enough(session) and not task.done():
+            assert asyncio.get_running_loop().time() < deadline, f"not enough recorded: {session.line(0)}"
+            await asyncio.sleep(0.05)
     finally:
+        session.request_stop()
+        status = await asyncio.wait_for(task, 30)
         await rig.stop()
     return session, status
 
 
+def _scans(count: int) -> Callable[[RecordSession], bool]:
+    return lambda session: bool(session.links) and all(session.scans[name] >= count for name in session.links)
+
+
 async def test_a_record_session_keeps_every_lidar_byte_and_can_frame_with_the_config(tmp_path: Path) -> None:
     config = load_config(_config_file(tmp_path))
-    session, status = await _session(config, tmp_path / "drive.mcap", 2.0 * machine_slowdown())
+    session, status = await _session(config, tmp_path / "drive.mcap", _scans(20))
     assert status.state is RecorderState.STOPPED and status.dropped == 0
     log = DriveLog.open(tmp_path / "drive.mcap", strict=True)
     assert set(log.lidars()) == set(config.enabled_sensors)
     counts = log.message_counts()
     for name in config.enabled_sensors:
         assert counts[f"/lidar/{name}/rx"] > 3, counts
-        assert session.scans[name] > 3
+        assert session.scans[name] >= 20
     frames = [m for m in log.messages() if isinstance(m, CanFrame)]
     assert len(frames) > 50  # the ECU emulator broadcasts at 100 Hz and more
     assert load_config(_config_file(tmp_path)).recording == config.recording
@@ -91,7 +103,8 @@ async def test_a_record_session_keeps_every_lidar_byte_and_can_frame_with_the_co
 
 async def test_rotation_by_duration_from_the_recording_section(tmp_path: Path) -> None:
     config = load_config(_config_file(tmp_path, max_file_s=0.5, chunk_interval_s=0.1))
-    _, status = await _session(config, tmp_path / "drive.mcap", 2.0 * machine_slowdown())
+    _, status = await _session(config, tmp_path / "drive.mcap",
+                               lambda session: len(session.tap.status().files) >= 4)
     assert status.state is RecorderState.STOPPED
     assert len(status.files) >= 3
     assert status.files[1].name == "drive_001.mcap"
@@ -200,17 +213,20 @@ async def test_a_full_disk_stops_the_daemons_recording_never_the_daemon(
             assert asyncio.get_running_loop().time() < deadline and not task.done(), tap.status()
             await asyncio.sleep(0.05)
         failed_ns = clock.monotonic_ns()
-        await asyncio.sleep(1.0)
-        assert not task.done()
+
+        def after(key: str) -> list[Any]:
+            return [m for at, k, m in outputs if k == key and at > failed_ns]
+
+        while len(after("decision")) <= 10 or not after("health"):  # the daemon goes on deciding and reporting
+            assert asyncio.get_running_loop().time() < deadline and not task.done(), "the daemon stopped"
+            await asyncio.sleep(0.05)
     finally:
         daemon.request_stop()
         await asyncio.wait_for(task, 10.0)
         await rig.stop()
     status = tap.status()
     assert status.error is not None and status.error.errno == errno.ENOSPC
-    after = [m for at, key, m in outputs if key == "decision" and at > failed_ns]
-    assert len(after) > 10, "the daemon stopped deciding when the disk filled"
-    health = [m for at, key, m in outputs if key == "health" and at > failed_ns]
+    health = after("health")
     recorder = health[-1].components["recorder"]
     assert recorder.state == "failed" and "No space left on device" in recorder.reason
     assert health[-1].state in ("ok", "degraded")  # the daemon's own state is its planner's

@@ -50,7 +50,7 @@ from drivers.obd2.errors import ObdFrameError
 from drivers.obd2.guard import RESPONSE_IDS
 from drivers.obd2.replay import recorded_obd_speed
 from drivers.obd2.state import VehicleState, VehicleStateTracker
-from drivers.sick.errors import SickError
+from drivers.sick.drain import pending_frames
 from drivers.sick.ldmrs.framing import DATA_TYPE_REPLY, LdmrsFramer
 from drivers.sick.link import ReceivedScan, StateChange
 
@@ -95,15 +95,8 @@ def _ldmrs_reply_in(head: bytes) -> bool:
     sends what it had queued first); a recording without the start-up (a bag, a capture) holds none."""
     framer = LdmrsFramer()
     framer.feed(head)
-    while True:
-        try:
-            frame = framer.next_frame()
-        except SickError:
-            continue
-        if frame is None:
-            return False
-        if frame.data_type == DATA_TYPE_REPLY:
-            return True
+    frames, _ = pending_frames(framer)
+    return any(frame.data_type == DATA_TYPE_REPLY for frame in frames)
 
 
 class _Timers:

@@ -110,6 +110,9 @@ def _hil(args: argparse.Namespace) -> int:
         socketcand = (host, int(port))
     # daemon.replay.hil's entry point (its options and run_hil_command) is the HIL replay's; typed there
     hil: Any = importlib.import_module("daemon.replay.hil")
+    if not hasattr(hil, "run_hil_command"):  # a build without the HIL entry point: say so, never a traceback
+        print(f"{PROG}: hardware-in-the-loop replay is not in this build; use --fast", file=sys.stderr)
+        return 2
     options = hil.HilOptions(speed=args.speed, start_s=args.start, end_s=args.end, loop=args.loop,
                              wait=not args.no_wait, can_bus=args.bus, serve_socketcand=socketcand,
                              overrides=tuple(args.overrides),

@@ -94,6 +94,8 @@ class NavDaemon:
         self._can_error: str | None = None
         self._stop = asyncio.Event()
         self._trigger = asyncio.Event()
+        self._coalesced = False
+        """A trigger scan waits for the cycle task (`daemon.runtime.schedule`)."""
         self._tasks: list[asyncio.Task[None]] = []
         self._executor: ThreadPoolExecutor | None = None
         self.ready = False
@@ -217,6 +219,7 @@ class NavDaemon:
             if self.clock.monotonic_ns() - self._cycle_started_ns >= MIN_INLINE_GAP_NS:
                 self._cycle(received.sensor)
             else:
+                self._coalesced = True
                 self._trigger.set()
 
     def _on_state(self, change: StateChange) -> None:
@@ -248,6 +251,7 @@ class NavDaemon:
         nav, clock = self.nav, self.clock
         now = clock.monotonic_ns()
         self._cycle_started_ns = now
+        self._coalesced = False  # this cycle plans from the newest trigger scan: a waiting trigger is served
         try:
             result = nav.cycle(now, self.vehicle_state(), trigger)
             self.publish(nav.decide(result, clock.wall_ns()))
@@ -272,7 +276,7 @@ class NavDaemon:
             except TimeoutError:
                 triggered = False
             self._trigger.clear()
-            if triggered:
+            if triggered and self._coalesced:
                 self._cycle(self.nav.trigger or "timer")
             elif self.clock.monotonic_ns() - self._cycle_started_ns >= fallback_ns:
                 self._cycle("timer")

@@ -3,6 +3,7 @@
     replay = FastReplay(log, config, start_s=None, end_s=None)
     result = replay.run(writer)                  # writer: a DriveLogWriter for the outputs, or None
     result.outputs                               # [(key, recv_ns, payload)] of the recorded keys, in order
+    replay_to_file(log, config, "out.mcap")      # the same, written with the configuration and what was run
 
 Nothing opens a socket or reads a clock: one `ManualClock` moves from event to event. The events are the
 log's messages in receive-time order (each lidar read, each CAN frame) and the deadlines of the daemon's own
@@ -19,6 +20,8 @@ and the same code the daemon runs handles it:
 - health (`daemon.health_hz`, and on every change, checked every 0.1 s as the service does), and the
   vehicle state with `min_dist_to_obstacles` at `daemon.dashboard_hz`. The dashboard's hypotheses,
   obstacles and free space are built only with `dashboard=True` (a shapely union each: they are slow).
+- the daemon's tasks (cycles, health, dashboard) start where the recorded daemon's did, at its first
+  published health message; in a log without one (`atlascar2 record`, an import), at the window's start.
 
 What is published is what the daemon publishes, JSON-encoded the same way, under the same keys. Two runs
 over the same log with the same configuration give the same bytes: the cycle's measured compute time is

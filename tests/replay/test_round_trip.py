@@ -1,6 +1,7 @@
-"""Round trip: a session recorded live from the emulated car (the daemon with its recording tap, as
-`atlascar2 run --record` runs it) replays fast to the live run's decisions within `ROUND_TRIP`; and
-`atlascar2 run --record DIR` in its own process, stopped by SIGTERM, leaves a finished drive log.
+"""Round trip: a session recorded live from the emulated car replays fast to the live run's decisions within
+`ROUND_TRIP` (docs/replay.md says why a tolerance and what it covers): the daemon with its recording tap in
+this process (with an LD-MRS stall), and `atlascar2 run --record DIR` as a process of its own, stopped by
+SIGTERM, whose finished log carries the lidars, the CAN bus (served over socketcand) and its decisions.
 """
 
 from __future__ import annotations
@@ -56,28 +57,43 @@ async def test_a_live_session_replays_fast_to_the_live_decisions(tmp_path: Path)
             assert any(t.startswith(("ages_s", "sensors_left_out")) for t in texts), (old, new, texts)
 
 
-@pytest.mark.timeout(240)
-async def test_run_record_in_its_own_process_finishes_its_log_on_sigterm(tmp_path: Path) -> None:
+@pytest.mark.timeout(300)
+async def test_run_record_in_its_own_process_replays_fast_to_its_decisions(tmp_path: Path) -> None:
+    """`atlascar2 run --record DIR` as a process of its own: the lidar emulators and the ECU emulator in this
+    one, the CAN bus served to the daemon over socketcand on loopback (python-can's `virtual` bus does not
+    cross processes). SIGTERM finishes the log, whose decisions the fast replay makes again."""
+    import can
+
+    from drivers.obd2.socketcand.server import SocketcandServer
+
     settings = yaml.safe_load((ROOT / "config" / "loopback.yaml").read_text())
     for sensor in settings["sensors"].values():
         sensor["port"] = free_port()
-    settings["can"].update(channel=f"run-record-{os.getpid()}", dbc=str(ROOT / "config" / "imiev.dbc"))
+    channel = f"run-record-{os.getpid()}-{free_port()}"
+    settings["can"].update(channel=channel, dbc=str(ROOT / "config" / "imiev.dbc"))
     settings["zenoh"]["listen"] = [f"tcp/127.0.0.1:{free_port()}"]
     settings["recording"] = {"chunk_interval_s": 0.2, "fsync": False}
+    rig_file = tmp_path / "rig.yaml"
+    rig_file.write_text(yaml.safe_dump(settings))
+    socketcand_port = free_port()
+    settings["can"] = {"interface": "socketcand", "channel": "atlascar2", "host": "127.0.0.1",
+                       "port": socketcand_port, "dbc": str(ROOT / "config" / "imiev.dbc")}
     config_file = tmp_path / "run.yaml"
     config_file.write_text(yaml.safe_dump(settings))
-    config = load_config(config_file)
+    rig_config = load_config(rig_file)
     clock = SystemClock()
-    rig = EmulatedCar(config, Scenario(faults=()), clock)
+    rig = EmulatedCar(rig_config, Scenario(faults=()), clock)
     await rig.start()
     rig.go(clock.monotonic_ns())
+    served = can.Bus(interface="virtual", channel=channel)
+    server = await SocketcandServer(served, "atlascar2", "127.0.0.1", socketcand_port).start()
     record_dir = tmp_path / "logs"
     proc = subprocess.Popen([sys.executable, "-m", "daemon.cli", "run", "--config", str(config_file),
                              "--record", str(record_dir)], cwd=ROOT, stdout=subprocess.DEVNULL,
                             stderr=subprocess.PIPE, text=True)
     try:
         deadline = asyncio.get_running_loop().time() + 120 * machine_slowdown()
-        while not any(f.stat().st_size > 200_000 for f in record_dir.glob("*.mcap")):
+        while not any(f.stat().st_size > 400_000 for f in record_dir.glob("*.mcap")):
             assert proc.poll() is None, proc.stderr.read() if proc.stderr else ""
             assert asyncio.get_running_loop().time() < deadline, "no recording grew"
             await asyncio.sleep(0.1)
@@ -90,17 +106,29 @@ async def test_run_record_in_its_own_process_finishes_its_log_on_sigterm(tmp_pat
         stderr = proc.stderr.read() if proc.stderr else ""
         if proc.stderr is not None:
             proc.stderr.close()
+        await server.close()
+        served.shutdown()
         await rig.stop()
     assert proc.returncode == 0, stderr
     files = sorted(record_dir.glob("atlascar2_*.mcap"))
     assert len(files) == 1
     log = DriveLog.open(files[0], strict=True)  # finished: summary and footer
-    assert log.files[0].complete
+    assert log.files[0].complete and log.config_yaml is not None
     counts = log.message_counts()
-    assert all(counts[f"/lidar/{name}/rx"] > 0 for name in config.enabled_sensors), counts
+    assert all(counts[f"/lidar/{name}/rx"] > 0 for name in rig_config.enabled_sensors), counts
+    assert counts["/can/atlascar2"] > 100, counts
     health = [m.value() for m in log.messages(topics=["atlascar2/health"])]  # type: ignore[union-attr]
     assert health and health[-1]["components"]["recorder"]["state"] == "recording"
     assert str(files[0]) in health[-1]["components"]["recorder"]["device"]["file"]
+    reference = outputs_of(log.messages(topics=["atlascar2/decision", "atlascar2/warnings"]))
+    live = [json.loads(p) for k, _, p in reference if k == "decision"]
+    assert len(live) > 20, "the daemon decided nothing"
+    result = FastReplay(log, parse_config(log.config_yaml)).run()
+    comparison = compare_runs(reference, result.outputs, ROUND_TRIP)
+    paired = {(old["trigger"], old["trigger_recv_ns"]) for old, _, _ in comparison.pairs}
+    assert all((d["trigger"], d["trigger_recv_ns"]) in paired for d in live if d["trigger_recv_ns"] is not None)
+    shown = "\n".join(d.describe(log.start_ns or 0) for d in comparison.differences[:30])
+    assert comparison.agreeing >= 0.85 * len(live), shown
 
 
 def test_run_record_into_a_directory_it_cannot_make_exits_2(tmp_path: Path,

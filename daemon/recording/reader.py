@@ -16,16 +16,21 @@ crash costs the chunk that was being filled, nothing else. `DriveLog.open(..., s
 
 from __future__ import annotations
 
+import bisect
 import heapq
 import io
+import operator
 import os
 import struct
+import zlib
 from collections import Counter
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO
 
+import lz4.frame
+import zstandard
 from mcap.data_stream import ReadDataStream
 from mcap.opcode import Opcode
 from mcap.records import (
@@ -34,6 +39,7 @@ from mcap.records import (
     ChunkIndex,
     Footer,
     Header,
+    McapRecord,
     Message,
     Metadata,
     MetadataIndex,
@@ -238,19 +244,30 @@ class DriveLog:
         heap: list[tuple[int, int, int, int, ChannelInfo, Message]] = []
         streams: dict[int, IO[bytes]] = {}
         try:
-            for chunk_start, index, ref in refs:
+            for number, (chunk_start, index, ref) in enumerate(refs):
                 while heap and heap[0][0] < chunk_start:
                     item = heapq.heappop(heap)
                     yield item[4], item[5]
                 if index not in streams:
                     streams[index] = open(self.files[index].path, "rb")  # noqa: SIM115  # closed below
-                for position, (info, record) in enumerate(self._chunk_records(index, streams[index], ref)):
-                    if (start_ns is not None and record.log_time < start_ns) or (
-                            end_ns is not None and record.log_time >= end_ns):
-                        continue
-                    if wanted is not None and info.topic not in wanted:
-                        continue
-                    heapq.heappush(heap, (record.log_time, index, ref.offset, position, info, record))
+                items = [(record.log_time, index, ref.offset, position, info, record)
+                         for position, (info, record) in enumerate(self._chunk_records(index, streams[index], ref))
+                         if (start_ns is None or record.log_time >= start_ns)
+                         and (end_ns is None or record.log_time < end_ns)
+                         and (wanted is None or info.topic in wanted)]
+                if heap:
+                    for item in items:
+                        heapq.heappush(heap, item)
+                    continue
+                # Nothing waits: this chunk's messages before the next chunk's start go out in order without the
+                # heap (a stable sort keeps the chunk's order for equal times); the rest wait for that chunk.
+                items.sort(key=_LOG_TIME)
+                cut = len(items) if number + 1 == len(refs) else bisect.bisect_left(
+                    items, refs[number + 1][0], key=_LOG_TIME)
+                for item in items[:cut]:
+                    yield item[4], item[5]
+                for item in items[cut:]:
+                    heapq.heappush(heap, item)
             while heap:
                 item = heapq.heappop(heap)
                 yield item[4], item[5]
@@ -266,7 +283,7 @@ class DriveLog:
             content = stream.read(ref.length)
             if len(head) != 9 or len(content) != ref.length or head[0] != Opcode.CHUNK:
                 raise ValueError("the chunk is not where the index says")
-            records = breakup_chunk(Chunk.read(ReadDataStream(io.BytesIO(content))), validate_crc=True)
+            records = _chunk_messages(Chunk.read(ReadDataStream(io.BytesIO(content))))
         except Exception as exc:  # mcap and the decompressors raise what they meet
             damage = DriveLogDamaged(log_file.path, ref.offset, f"unreadable chunk: {_describe(exc)}")
             self.damage.append(damage)
@@ -298,6 +315,46 @@ class DriveLog:
             pass
         self.bad_records += 1
         return None
+
+
+_MESSAGE_HEAD = struct.Struct("<HIQQ")
+_LOG_TIME = operator.itemgetter(0)
+
+
+def _chunk_messages(chunk: Chunk) -> list[McapRecord]:
+    """A chunk's records, as mcap's `breakup_chunk(validate_crc=True)` gives them, with the messages (nearly all
+    of a chunk) parsed in one loop over the decompressed bytes: replay reads tens of thousands a second."""
+    if chunk.compression not in ("zstd", "lz4", ""):
+        return breakup_chunk(chunk, validate_crc=True)  # mcap names what it cannot decompress
+    data = chunk.data
+    if chunk.compression == "zstd":
+        data = zstandard.ZstdDecompressor().decompress(data, max_output_size=chunk.uncompressed_size)
+    elif chunk.compression == "lz4":
+        data = lz4.frame.decompress(data)
+    if chunk.uncompressed_crc != 0 and zlib.crc32(data) != chunk.uncompressed_crc:
+        raise ValueError(f"chunk CRC mismatch: expected {chunk.uncompressed_crc:#010x}, "
+                         f"got {zlib.crc32(data):#010x}")
+    records: list[McapRecord] = []
+    unpack_head, unpack_message = _RECORD_HEAD.unpack_from, _MESSAGE_HEAD.unpack_from
+    view, end, pos = memoryview(data), len(data), 0
+    message_op, channel_op, schema_op = int(Opcode.MESSAGE), int(Opcode.CHANNEL), int(Opcode.SCHEMA)
+    while pos < end:
+        if pos + 9 > end:
+            raise ValueError(f"a record cut short at byte {pos} of the chunk")
+        opcode, length = unpack_head(view, pos)
+        start, pos = pos + 9, pos + 9 + length
+        if pos > end:
+            raise ValueError(f"a record of {length} bytes past the chunk's end at byte {start - 9}")
+        if opcode == message_op:
+            if length < _MESSAGE_HEAD.size:
+                raise ValueError(f"a message record of {length} bytes at byte {start - 9}")
+            channel_id, sequence, log_time, publish_time = unpack_message(view, start)
+            records.append(Message(channel_id=channel_id, sequence=sequence, log_time=log_time,
+                                   publish_time=publish_time, data=bytes(view[start + _MESSAGE_HEAD.size:pos])))
+        elif opcode in (channel_op, schema_op):
+            stream = ReadDataStream(io.BytesIO(view[start:pos]))
+            records.append(Channel.read(stream) if opcode == channel_op else Schema.read(stream))
+    return records
 
 
 def _channel_info(record: Channel) -> ChannelInfo:

@@ -124,6 +124,8 @@ async def test_a_decision_arrives_on_zenoh_for_every_trigger_scan() -> None:
         start = car.of("decision")[0].stamp_ns
         await car.run_for(2.0)
         end = car.of("decision")[-1].stamp_ns - NS_PER_S // 5  # what is still in flight is not missing
+        assert car.daemon.nav is not None
+        overwritten = car.daemon.nav.mailboxes["lms_left"].overwritten
     decisions = [d for d in car.of("decision") if d.trigger == "lms_left"]
     # A scan is known by its receive time; two scans completed by one socket read share it (a loaded machine
     # reads them together), so scans and decisions are counted per receive time: at most one decision each.
@@ -133,8 +135,12 @@ async def test_a_decision_arrives_on_zenoh_for_every_trigger_scan() -> None:
     expected = Counter(t for t in car.triggers if start <= t <= end)
     assert expected.total() >= 50  # 2 s of a 50 Hz trigger
     missing = (expected - by_scan).total()
-    # a scan that arrives while a cycle runs is folded into the next one (latest wins): rare, and counted
-    assert missing <= max(2, expected.total() // 20), f"{missing} of {expected.total()} trigger scans"
+    # A scan that arrives while the loop is busy is folded into the next cycle (latest wins): how many depends
+    # on the machine's load, but each one is accounted for, replaced in the trigger sensor's mailbox before a
+    # cycle took it, never lost.
+    assert missing <= overwritten, f"{missing} of {expected.total()} trigger scans without a decision, " \
+                                   f"{overwritten} replaced"
+    assert missing <= expected.total() // 2, f"{missing} of {expected.total()} trigger scans without a decision"
     # on a loaded machine a late LD-MRS scan (12.5 Hz) may now and then leave a decision degraded: it says so
     full = [d for d in decisions if d.status == "full"]
     assert len(full) >= 0.9 * len(decisions)

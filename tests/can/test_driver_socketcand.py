@@ -11,18 +11,14 @@ from __future__ import annotations
 import asyncio
 import json
 import math
-import re
-import subprocess
-import sys
 from collections.abc import Awaitable, Callable, Iterator
 from contextlib import contextmanager
-from dataclasses import dataclass
 from pathlib import Path
 
-import pytest
-from calibration import machine_slowdown
-
 import can
+import pytest
+
+from calibration import machine_slowdown
 from daemon.cli import main
 from daemon.core.config.schema import Can, Freshness, Obd, Vehicle
 from drivers.obd2.bus import open_bus
@@ -30,6 +26,7 @@ from drivers.obd2.client import ObdState
 from drivers.obd2.driver import CanDriver
 from drivers.obd2.errors import SocketcandError
 from drivers.obd2.state import Gear, Source
+from ecu_process import EcuProcess, ecu_emulator
 
 ROOT = Path(__file__).resolve().parents[2]
 SLOWDOWN = machine_slowdown()
@@ -50,38 +47,12 @@ def _no_discovery(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setattr("can.interfaces.socketcand.socketcand.detect_beacon", refuse)
 
 
-@dataclass
-class Emulated:
-    port: int
-    process: subprocess.Popen[str]
-
-    def stop(self) -> None:
-        self.process.terminate()
-        try:
-            self.process.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            self.process.kill()
-            self.process.wait()
-
-
 @contextmanager
-def emulator(*args: str) -> Iterator[Emulated]:
+def emulator(*args: str) -> Iterator[EcuProcess]:
     """The emulator on a virtual bus in its own process, served over socketcand on a free port."""
-    proc = subprocess.Popen([sys.executable, "-m", "drivers.obd2.emulator", "--serve-socketcand", "127.0.0.1:0",
-                             "--flow-control-timeout", str(ANSWER_TIMEOUT_S), "--period-scale", str(PERIOD_SCALE),
-                             *args], stdout=subprocess.PIPE, stderr=None, text=True, cwd=ROOT)
-    emulated = Emulated(0, proc)
-    try:
-        assert proc.stdout is not None
-        line = proc.stdout.readline()
-        ready = re.match(r"emulator ready on virtual:atlascar2; socketcand on 127\.0\.0\.1:(\d+) bus atlascar2$",
-                         line.strip())
-        assert ready, line + proc.communicate(timeout=60)[0]
-        proc.stdout.close()  # nothing more comes; stderr is inherited (pytest captures it)
-        emulated.port = int(ready.group(1))
+    with ecu_emulator("--flow-control-timeout", str(ANSWER_TIMEOUT_S), "--period-scale", str(PERIOD_SCALE),
+                      *args) as emulated:
         yield emulated
-    finally:
-        emulated.stop()
 
 
 def config(port: int, pids: tuple[str, ...] = ("vehicle_speed",)) -> Can:
@@ -120,7 +91,7 @@ def test_broadcast_and_multi_frame_obd_from_another_process(wait_until: Callable
 def test_when_the_emulator_goes_away_the_driver_says_so_and_its_data_goes_stale(
         wait_until: Callable[..., Awaitable[float]]) -> None:
     """python-can's client alone would not notice (it spins on the closed socket); the driver is told."""
-    async def run(emulated: Emulated) -> tuple[object, object]:
+    async def run(emulated: EcuProcess) -> tuple[object, object]:
         cfg = config(emulated.port)
         async with CanDriver(cfg, Vehicle(), FRESHNESS) as driver:
             await wait_until(lambda: driver.state().speed.available, STATE_TIMEOUT_S, lambda: f"{driver.status()}")

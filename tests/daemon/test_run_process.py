@@ -1,15 +1,18 @@
-"""`atlascar2 run` as systemd runs it, in its own process: READY over a fake NOTIFY_SOCKET, `atlascar2 listen`
-from a third process, SIGTERM ends it with exit 0 within 2 s with the lidars told to stop; and processes with
-Zenoh sessions exit cleanly, every time (zenoh 1.10 hangs or aborts at exit when entities are left declared).
+"""`atlascar2 run` in its own process: as systemd runs it (READY over a fake NOTIFY_SOCKET, `atlascar2 listen`
+from a third process, SIGTERM ends it with exit 0 within 2 s with the lidars told to stop); reading the car's
+CAN bus from the ECU emulator in another process over socketcand, broadcast frames and OBD-II, and publishing
+what it read; and processes with Zenoh sessions exit cleanly, every time (zenoh 1.10 hangs or aborts at exit
+when entities are left declared).
 
-The lidar emulators run in this process; the daemon's CAN bus is a `virtual` one of its own (python-can's
-virtual bus does not cross processes), so it sees no vehicle speed and decides nothing: what is tested here is
-the process's life, not planning (test_daemon_loopback.py does that).
+The lidar emulators run in this process. In the SIGTERM test the daemon's CAN bus is a `virtual` one of its own
+(python-can's virtual bus does not cross processes), so it sees no vehicle speed and decides nothing: what is
+tested there is the process's life; planning is test_daemon_loopback.py's and the socketcand test's.
 """
 
 from __future__ import annotations
 
 import asyncio
+import math
 import os
 import signal
 import socket
@@ -17,27 +20,34 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import pytest
 import yaml
 
 from calibration import machine_slowdown
+from daemon.commands.listener import Listener
 from daemon.core.clock import SystemClock
 from daemon.core.config import load_config
+from daemon.runtime import messages as m
+from ecu_process import CHANNEL, ecu_emulator
 from ports import free_port
 from sim.rig import EmulatedCar, Scenario
 
 ROOT = Path(__file__).resolve().parents[2]
+SLOWDOWN = machine_slowdown()
 
 
-
-def _config_file(tmp_path: Path) -> Path:
+def _config_file(tmp_path: Path, **sections: dict[str, object]) -> Path:
+    """config/loopback.yaml on free ports, CAN on a private virtual channel; `sections` update its sections."""
     settings = yaml.safe_load((ROOT / "config" / "loopback.yaml").read_text())
     for sensor in settings["sensors"].values():
         sensor["port"] = free_port()
     settings["can"].update(channel=f"run-test-{os.getpid()}", dbc=str(ROOT / "config" / "imiev.dbc"))
     settings["zenoh"]["listen"] = [f"tcp/127.0.0.1:{free_port()}"]
     settings["daemon"] = {"ready_timeout_s": 2.0}
+    for name, values in sections.items():
+        settings.setdefault(name, {}).update(values)
     path = tmp_path / "daemon.yaml"
     path.write_text(yaml.safe_dump(settings))
     return path
@@ -114,6 +124,111 @@ async def test_sigterm_stops_the_daemon_within_2_s_with_exit_0_and_the_lidars_to
                 stream.close()
         sock.close()
         await rig.stop()
+
+
+def _spawn_run(path: Path) -> subprocess.Popen[str]:
+    return subprocess.Popen([sys.executable, "-m", "daemon.cli", "run", "--config", str(path)], cwd=ROOT,
+                            env=dict(os.environ, PYTHONUNBUFFERED="1"), stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE, text=True)
+
+
+def _end(proc: subprocess.Popen[str]) -> str:
+    """SIGTERM (SIGKILL after 10 s); its stderr."""
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGTERM)
+    try:
+        _, stderr = proc.communicate(timeout=10 * SLOWDOWN)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        _, stderr = proc.communicate()
+    return stderr or ""
+
+
+def _open_when_listening(listener: Listener, proc: subprocess.Popen[str], timeout_s: float) -> None:
+    """The daemon listens on Zenoh once its kernels are loaded: retry until then (blocking, call in a thread)."""
+    import zenoh
+
+    deadline = time.monotonic() + timeout_s
+    while True:
+        try:
+            listener.open()
+            return
+        except zenoh.ZError:
+            listener.close()
+            if proc.poll() is not None or time.monotonic() > deadline:
+                raise
+            time.sleep(0.1)
+
+
+# Broadcast: speed, steering and gear from the DBC's frames. OBD-II only (`--no-broadcast`): the speed comes from
+# PID 0x0D answers to the daemon's polls, which cross the socketcand link both ways; no steering angle then.
+@pytest.mark.timeout(300)
+@pytest.mark.parametrize(("source", "speed_kmh", "steering_wheel_deg"),
+                         [("broadcast", 36.0, -45.0), ("obd", 18.0, None)])
+async def test_run_plans_on_the_ecu_emulator_of_another_process_read_over_socketcand(
+        tmp_path: Path, source: str, speed_kmh: float, steering_wheel_deg: float | None) -> None:
+    args = ["--speed-kmh", str(speed_kmh), "--steering-deg", str(steering_wheel_deg or 0.0), "--gear", "D",
+            "--period-scale", str(max(1.0, SLOWDOWN / 8))]
+    if steering_wheel_deg is None:
+        args.append("--no-broadcast")
+    loose = min(5.0, 0.5 * SLOWDOWN)  # what crosses is tested here, not the freshness limits (test_daemon_loopback)
+    with ecu_emulator(*args) as ecu:
+        path = _config_file(tmp_path, can={"interface": "socketcand", "channel": CHANNEL, "host": "127.0.0.1",
+                                           "port": ecu.port, "obd": {"timeout_s": loose}},
+                            freshness={"speed_s": loose, "steering_s": loose, "gear_s": loose})
+        config = load_config(path)
+        # The lidars, in this process, see the road the ECU drives on (the rig's own ECU stays silent).
+        rig_can = config.can.model_copy(update={"interface": "virtual", "host": None, "port": None,
+                                                "channel": f"rig-{os.getpid()}"})
+        rig = EmulatedCar(config.model_copy(update={"can": rig_can}),
+                          Scenario(faults=(), speed_mps=speed_kmh / 3.6, steering_wheel_deg=steering_wheel_deg or 0.0),
+                          SystemClock())
+        await rig.start()
+        rig.silence_ecu()
+        proc = _spawn_run(path)
+        listener = Listener(list(config.zenoh.listen), config.zenoh.key_prefix)
+        received: list[tuple[str, Any]] = []
+
+        def of(name: str) -> list[Any]:
+            return [msg for key, msg in received if key == name]
+
+        def enough() -> bool:
+            return (len(of("decision")) >= 25 and any(v.speed_mps.value is not None for v in of("vehicle"))
+                    and any(h.components["can"].state == "ok" for h in of("health")))
+
+        try:
+            await asyncio.to_thread(_open_when_listening, listener, proc, 120.0 * SLOWDOWN)
+            rig.go(SystemClock().monotonic_ns())
+            deadline = time.monotonic() + 60.0 * SLOWDOWN
+            while not enough():
+                assert proc.poll() is None, f"the daemon exited ({proc.returncode})"
+                assert time.monotonic() < deadline, f"not 25 decisions within 60 s: {received[-5:]}"
+                for key, payload in listener.poll():
+                    name = key.split("/", 1)[1]
+                    received.append((name, m.decode(name, payload)))
+                await asyncio.sleep(0.05)
+        finally:
+            listener.close()
+            stderr = _end(proc)
+            await rig.stop()
+    assert proc.returncode == 0 and "Traceback" not in stderr, stderr
+    speed = speed_kmh / 3.6
+    vehicle = [v for v in of("vehicle") if v.speed_mps.value is not None]
+    assert vehicle, of("vehicle")
+    assert all(v.speed_mps.value == pytest.approx(speed, abs=0.01) and v.speed_mps.source == source for v in vehicle)
+    decisions = of("decision")
+    assert all(d.vehicle_speed_mps == pytest.approx(speed, abs=0.01) for d in decisions)
+    if steering_wheel_deg is not None:
+        road_wheel_deg = math.degrees(config.vehicle.road_wheel_from_steering_wheel(math.radians(steering_wheel_deg)))
+        assert all(v.steering_wheel_deg.value == pytest.approx(steering_wheel_deg, abs=0.01)
+                   and v.gear.value == "D" for v in vehicle)
+        assert all(d.road_wheel_deg == pytest.approx(road_wheel_deg, abs=0.01) for d in decisions)
+    else:  # OBD-II has no steering angle: the decisions say so, and the warning that the scans moved straight
+        assert all(v.steering_wheel_deg.value is None for v in vehicle)
+        assert all(d.road_wheel_deg is None for d in decisions)
+    assert any(d.status == "full" for d in decisions)
+    can = [h.components["can"] for h in of("health") if h.components["can"].state == "ok"]
+    assert all(c.reason == f"speed from {source}" for c in can), can
 
 
 _SESSION_EXIT = """

@@ -1,5 +1,6 @@
-"""The CAN driver: one guarded bus, one `can.Notifier`, the broadcast decoder, the OBD-II client and the
-vehicle state. This is what the daemon and `atlascar2 can-dump` run.
+"""The CAN driver: one guarded bus, one notifier (`LoopNotifier`: on the event loop where the bus has a
+descriptor), the broadcast decoder, the OBD-II client and the vehicle state. This is what the daemon and
+`atlascar2 can-dump` run.
 
     async with CanDriver(config.can, config.vehicle, config.freshness) as driver:
         state = driver.state()          # VehicleState, freshness applied now
@@ -25,6 +26,7 @@ from drivers.obd2.client import ObdClient, ObdStatus, resolve_pids
 from drivers.obd2.dbc import load_dbc
 from drivers.obd2.errors import FrameError
 from drivers.obd2.guard import GuardedBus
+from drivers.obd2.notifier import LoopNotifier
 from drivers.obd2.state import VehicleState, VehicleStateTracker
 
 log = logging.getLogger(__name__)
@@ -84,7 +86,7 @@ class CanDriver:
         self.tracker = VehicleStateTracker(vehicle, freshness)
         self._given_bus = bus
         self.bus: GuardedBus | None = None
-        self.notifier: can.Notifier | None = None
+        self.notifier: LoopNotifier | None = None
         self.obd: ObdClient | None = None
         self._listener = BroadcastListener(self.decoder, self.tracker, self.clock)
         self._obd_task: asyncio.Task[None] | None = None
@@ -103,7 +105,7 @@ class CanDriver:
         self.bus = guard_bus(raw, self.config, now=lambda: ns_to_seconds(self.clock.monotonic_ns()))
         loop = asyncio.get_running_loop()
         try:
-            self.notifier = can.Notifier(self.bus, [self._listener], timeout=0.1, loop=loop)
+            self.notifier = LoopNotifier(self.bus, [self._listener], timeout=0.1, loop=loop)
         except Exception:
             await self.stop()
             raise

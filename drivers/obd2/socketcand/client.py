@@ -7,7 +7,13 @@ It is python-can's own `SocketCanDaemonBus` with two changes that leave the prot
   the notifier reports the error to the driver (`DriverStatus.last_error`) and stops, and the vehicle state
   goes stale with that reason;
 - TCP_NODELAY is set, so that a flow-control frame right behind a request is not held back by Nagle's
-  algorithm (socketcand sets it on its side too).
+  algorithm (socketcand sets it on its side too);
+- `fileno()` gives the TCP socket, so that a notifier on an event loop watches it there
+  (`drivers.obd2.notifier.LoopNotifier`) instead of a thread handing every frame over to the loop (a
+  wake-up of the loop and a GIL hand-over per frame); and frames that the receive filters drop are skipped
+  inside one call while more are buffered, so `recv(0)` does not answer None with matching frames still
+  waiting in python-can's buffer (python-can's `recv` gives up on the first dropped frame when the timeout
+  is 0, and no readiness would come for the rest: they were read from the socket already).
 And python-can's warning "Got incomplete message => waiting for more data", which it logs whenever a read
 ends inside an element (dozens of times a second on a busy bus: TCP has no message boundaries), is dropped.
 """
@@ -40,11 +46,19 @@ class SocketcandBus(SocketCanDaemonBus):
     def _tcp(self) -> socket.socket:
         return self._SocketCanDaemonBus__socket  # type: ignore[attr-defined]  # private in python-can
 
+    def _buffered(self) -> int:
+        return len(self._SocketCanDaemonBus__message_buffer)  # type: ignore[attr-defined]  # private in python-can
+
+    def fileno(self) -> int:
+        return self._tcp().fileno()
+
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
-        msg, filtered = super()._recv_internal(timeout)
+        msg, _ = super()._recv_internal(timeout)
+        while msg is not None and not self._matches_filters(msg) and self._buffered():
+            msg, _ = super()._recv_internal(0)  # from the buffer: no system call
         if msg is None and self._closed_by_server():
             raise can.CanOperationError(f"{self.channel_info}: the socketcand server closed the connection")
-        return msg, filtered
+        return msg, False  # BusABC.recv applies the filters to the last one
 
     def _closed_by_server(self) -> bool:
         try:

@@ -8,8 +8,9 @@ this loop), and the daemon's own tasks:
   sensor is silent, a cycle still runs every `daemon.fallback_cycle_s`, so degraded mode or the hold and its
   warning are published instead of silence. Triggers that arrive during a cycle coalesce into one (latest
   wins): a flood never queues cycles.
-- dashboard: at `daemon.dashboard_hz`, hypotheses, obstacles, free space and grid of the newest cycle are built
-  in a worker thread (off the planning path) and published, with the vehicle state;
+- dashboard: at `daemon.dashboard_hz`, the vehicle state; and hypotheses, obstacles, free space and grid of the
+  newest cycle, built in a worker thread (off the planning path) and published while someone subscribes to
+  them; with nobody subscribed they are built only when a query asks for them (in Zenoh's thread);
 - health: at `daemon.health_hz` and on every state change; the `status` answer is refreshed with it;
 - systemd: READY=1 once every sensor streams and the speed is known (or after `daemon.ready_timeout_s`, with
   a degraded STATUS=), STATUS= on every state change, WATCHDOG=1 only while cycles complete
@@ -24,6 +25,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import threading
 import time
 from collections.abc import Awaitable, Callable
 from concurrent.futures import ThreadPoolExecutor
@@ -48,7 +50,6 @@ STOP_BUDGET_S = 1.2
 CAN_RETRY_S = 2.0
 TASKS_STOP_S = 0.3
 DASHBOARD_KEYS = ("hypotheses", "obstacles", "freespace")
-IDLE_DASHBOARD_NS = NS_PER_S
 MIN_INLINE_GAP_NS = 10_000_000
 """Trigger scans closer than this to the previous cycle (half the LMS151's period) wait for the cycle task."""
 
@@ -88,6 +89,9 @@ class NavDaemon:
         self._trigger = asyncio.Event()
         self._tasks: list[asyncio.Task[None]] = []
         self._executor: ThreadPoolExecutor | None = None
+        self._dashboard_view: Any = None  # a daemon.runtime.dashboard.Dashboard once planning
+        self._dashboard_lock = threading.Lock()  # the worker thread and a query's Zenoh thread build with it
+        self._dashboard_seq = -1  # the cycle of the dashboard messages kept for the queryable
         self.ready = False
         self.started_ns = self.clock.monotonic_ns()
         self.last_cycle_done_ns: int | None = None
@@ -112,6 +116,11 @@ class NavDaemon:
         config = self.config
         self.notifier.notify(STATUS="starting: compiling or loading the numba kernels")
         self.nav = Navigator(config)  # JIT and coverage before any socket opens
+        if self.nav.planning is not None:
+            from daemon.runtime.dashboard import Dashboard  # free space and grid: the planner's numba kernels
+
+            self._dashboard_view = Dashboard(config)
+            self.api.build_on_query(DASHBOARD_KEYS, self._dashboard_for_query)
         self.api.open()
         self.api.set_latest("config", EffectiveConfig(stamp_ns=self.clock.monotonic_ns(), wall_ns=self.clock.wall_ns(),
                                                       config=config.model_dump(mode="json", by_alias=True)))
@@ -254,32 +263,40 @@ class NavDaemon:
             self.publish(self.nav.tick(self.clock.monotonic_ns(), self.clock.wall_ns()))
             await asyncio.sleep(0)
 
+    def _build_dashboard(self, result: Any, wall_ns: int) -> Outputs:
+        with self._dashboard_lock:
+            outputs: Outputs = self._dashboard_view.build(result, wall_ns)
+            self._dashboard_seq = result.seq
+        return outputs
+
+    def _dashboard_for_query(self) -> Outputs:
+        """The dashboard's messages of the newest cycle for a query, unless the kept ones are of that cycle
+        (Zenoh's thread: no Zenoh call here)."""
+        result = None if self.nav is None else self.nav.latest
+        if result is None or result.seq == self._dashboard_seq:
+            return []
+        return self._build_dashboard(result, self.clock.wall_ns())
+
     async def _dashboard(self) -> None:
         assert self.nav is not None and self._executor is not None
-        dashboard = None
-        if self.nav.planning is not None:
-            from daemon.runtime.dashboard import Dashboard  # free space and grid: the planner's numba kernels
-
-            dashboard = Dashboard(self.config)
         period = 1.0 / self.config.daemon.dashboard_hz
         loop = asyncio.get_running_loop()
-        shown, built_ns = -1, 0
+        shown = -1
         while True:
             await self.clock.sleep(period)
-            wall, now = self.clock.wall_ns(), self.clock.monotonic_ns()
+            wall = self.clock.wall_ns()
             self.publish([("vehicle", Navigator.vehicle_report(self.vehicle_state(), wall)),
                           *self.nav.min_dist(wall)])
             result = self.nav.latest
-            if dashboard is None or result is None or result.seq == shown:
+            if self._dashboard_view is None or result is None or result.seq == shown:
                 continue
-            # Nobody subscribed to the dashboard's keys: build them once a second only, for the queryable
-            # (the merged polygon alone is a shapely union of ~10 ms).
-            watched = any(self.api.subscribed(k) for k in DASHBOARD_KEYS)
-            if not watched and now - built_ns < IDLE_DASHBOARD_NS:
+            # Nobody subscribed to the dashboard's keys (nor in this process): not built (the merged polygon
+            # alone is a shapely union of ~10 ms); a query builds them (`_dashboard_for_query`).
+            if self.on_output is None and not any(self.api.subscribed(k) for k in DASHBOARD_KEYS):
                 continue
-            shown, built_ns = result.seq, now
+            shown = result.seq
             try:
-                outputs = await loop.run_in_executor(self._executor, dashboard.build, result, wall)
+                outputs = await loop.run_in_executor(self._executor, self._build_dashboard, result, wall)
             except Exception:
                 log.exception("dashboard messages failed")
                 continue

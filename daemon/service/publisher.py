@@ -8,8 +8,9 @@
 
 The queryable on `<prefix>/**` answers with the latest message of every key the query's selector matches
 (`<prefix>/**` for everything at once: a dashboard that joins late), plus `config` and `status`. It is a
-callback in a Zenoh thread, so it only reads bytes already encoded on the event loop. Nothing is
-subscribed: the daemon takes no input from the network.
+callback in a Zenoh thread, so it reads bytes already encoded on the event loop, except for the keys given
+to `build_on_query`: messages that nobody subscribes to and that are costly to make (the dashboard's) are
+made when a query asks for them. Nothing is subscribed: the daemon takes no input from the network.
 
 zenoh 1.10: a process that ends with a session or a callback entity still declared hangs at exit (the
 callback's thread is joined), and one whose Zenoh threads still run aborts now and then at exit. `close()`
@@ -21,6 +22,7 @@ from __future__ import annotations
 import json
 import logging
 import threading
+from collections.abc import Callable, Sequence
 from typing import Any
 
 from daemon.core.config.schema import Zenoh
@@ -59,6 +61,7 @@ class ZenohApi:
         self._queryable: Any = None
         self._latest: dict[str, bytes] = {}
         self._lock = threading.Lock()
+        self._on_query: tuple[tuple[str, ...], Callable[[], Sequence[tuple[str, Message]]]] | None = None
         self.published = 0
         self.queries = 0
 
@@ -109,6 +112,12 @@ class ZenohApi:
         with self._lock:
             self._latest[name] = payload
 
+    def build_on_query(self, names: tuple[str, ...], build: Callable[[], Sequence[tuple[str, Message]]]) -> None:
+        """A query that matches any of `names` first calls `build()` (in Zenoh's thread: it must be thread-safe)
+        and keeps the messages it returns as their keys' latest, so the answer is made now, not kept fresh
+        at a cost while nobody asks."""
+        self._on_query = (names, build)
+
     def latest(self, name: str) -> bytes | None:
         with self._lock:
             return self._latest.get(name)
@@ -117,6 +126,14 @@ class ZenohApi:
         import zenoh
 
         self.queries += 1
+        if self._on_query is not None:
+            names, build = self._on_query
+            try:
+                if any(zenoh.KeyExpr(self.key(n)).intersects(query.key_expr) for n in names):
+                    for name, message in build():
+                        self.set_latest(name, message)
+            except Exception:  # the answer goes on with what is kept
+                log.exception("building %s for a query failed", ", ".join(names))
         with self._lock:
             latest = dict(self._latest)
         try:

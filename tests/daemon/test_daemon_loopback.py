@@ -84,11 +84,11 @@ class Car:
 
 
 @contextlib.asynccontextmanager
-async def running_car(config: AppConfig, notifier: Notifier | None = None) -> AsyncIterator[Car]:
+async def running_car(config: AppConfig, notifier: Notifier | None = None, keys: str = "**") -> AsyncIterator[Car]:
     clock = SystemClock()
     rig = EmulatedCar(config, Scenario(faults=()), clock)
     daemon = NavDaemon(config, clock=clock, notifier=notifier or Notifier(None))
-    listener = Listener(list(config.zenoh.listen), config.zenoh.key_prefix)
+    listener = Listener(list(config.zenoh.listen), config.zenoh.key_prefix, keys)
     await rig.start()
     task = asyncio.create_task(daemon.run())
     car = Car(config, rig, daemon, listener)
@@ -216,6 +216,33 @@ async def test_a_late_subscriber_gets_the_latest_state_from_the_queryable() -> N
     assert grid.grid_cols * grid.grid_rows > 0 and grid.rings_cm  # type: ignore[attr-defined]
     assert alive == [f"{prefix}/alive"] and only_config == [f"{prefix}/config"]
     assert msgspec.json.decode(replies[f"{prefix}/decision"])["version"] == m.API_VERSION
+
+
+def _kept_seq(car: Car, key: str) -> int | None:
+    payload = car.daemon.api.latest(key)
+    return None if payload is None else m.decode(key, payload).seq  # type: ignore[attr-defined]
+
+
+async def test_with_nobody_subscribed_the_dashboard_messages_are_built_only_for_a_query() -> None:
+    config = private_config()
+    dashboard_keys = ("hypotheses", "obstacles", "freespace")
+    async with running_car(config, keys="decision") as car:  # its listener's opening query came first
+        await car.wait(lambda: len(car.of("decision")) > 10, 10.0, "decisions")
+        kept = {k: _kept_seq(car, k) for k in dashboard_keys}
+        await car.run_for(1.5)  # several dashboard periods, decisions meanwhile
+        assert car.daemon.api.latest("vehicle") is not None  # the dashboard task runs
+        assert {k: _kept_seq(car, k) for k in dashboard_keys} == kept  # but builds nothing nobody watches
+        late = Listener(list(config.zenoh.listen), config.zenoh.key_prefix)
+        try:
+            replies = dict(await asyncio.to_thread(late.open))
+        finally:
+            late.close()
+        newest = car.of("decision")[-1].seq
+    prefix = config.zenoh.key_prefix
+    decoded = {k: m.decode(k, replies[f"{prefix}/{k}"]) for k in dashboard_keys}
+    seqs = {d.seq for d in decoded.values()}  # type: ignore[attr-defined]
+    assert len(seqs) == 1 and seqs.pop() >= newest - 5  # the newest cycle's, built for the query
+    assert decoded["freespace"].rings_cm and decoded["obstacles"].xy_cm  # type: ignore[attr-defined]
 
 
 def _rss_bytes() -> int:

@@ -94,7 +94,7 @@ async def test_sigterm_stops_the_daemon_within_2_s_with_exit_0_and_the_lidars_to
         assert getattr(ldmrs, "measuring", False)
         listen = await asyncio.to_thread(
             subprocess.run, [sys.executable, "-m", "daemon.cli", "listen", "--config", str(path), "--seconds", "2",
-                             "--color", "never"], cwd=ROOT, capture_output=True, text=True, timeout=60)
+                             "--color", "never"], cwd=ROOT, capture_output=True, text=True, timeout=60 * SLOWDOWN)
         assert listen.returncode == 0, listen.stderr
         assert "health" in listen.stdout and "no_decision" in listen.stdout, listen.stdout
         assert "vehicle_speed" in listen.stdout or "vehicle speed" in listen.stdout, listen.stdout

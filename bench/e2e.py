@@ -226,12 +226,16 @@ def thread_ticks(pid: int) -> dict[str, int]:
     return out
 
 
+CALIBRATION_ADDITIONS = 10_000_000
+
+
 def calibration_s() -> float:
+    """The machine's speed: the best of three timings of 1e7 pure-Python additions (`.ci/run`'s loop)."""
     best = float("inf")
     for _ in range(3):
         start = time.perf_counter()
         total = 0
-        for i in range(1_000_000):
+        for i in range(CALIBRATION_ADDITIONS):
             total += i
         best = min(best, time.perf_counter() - start)
     return best
@@ -411,7 +415,7 @@ def main() -> int:
     calibration = calibration_s()
     load = os.getloadavg()[0]
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, load average {load:.2f}; "
-          f"calibration: 1,000,000 pure-Python additions in {calibration * 1e3:.0f} ms (nominal 30 ms)")
+          f"calibration: 10,000,000 pure-Python additions in {calibration:.2f} s")
     keys = "**" if args.dashboard else "decision"
     print(f"subscriber: {'every key (a dashboard)' if args.dashboard else 'decisions only'}")
     figures = coordinate(seconds, settle_s=3.0, keys=keys)
@@ -428,11 +432,19 @@ def main() -> int:
           f"ms (p50 each)")
     print(f"the floor: a bare Zenoh put -> callback of {figures['ping_payload_bytes']} bytes between two processes: "
           f"p50 {figures['ping_ms_p50']} ms, p99 {figures['ping_ms_p99']} ms")
+    # What no change to the daemon can take away: the kernel's loopback hand-over and the daemon's wake-up for
+    # the scan (sent -> read), and Zenoh's own put -> callback; the rest is the daemon's Python beyond its cycle.
+    floor = figures["sent_to_read_ms_p50"] + figures["ping_ms_p50"]
+    figures["floor_ms_p50"] = round(floor, 3)
+    figures["beyond_floor_ms_p50"] = round(figures["latency_ms_p50"] - figures["cycle_ms_p50"] - floor, 3)
+    print(f"floor of the path beyond the cycle: sent -> read + Zenoh put -> callback = {floor:.3f} ms (p50s); "
+          f"the daemon's own work besides the cycle (decode, hand-over, decision message): "
+          f"{figures['beyond_floor_ms_p50']:.3f} ms")
     print(f"daemon CPU {figures['daemon_cpu_percent']} % of one core (goal <= 15 %), its socketcand client "
           f"included; per thread: {figures['daemon_threads_cpu_percent']}")
     print(f"start to first decision, warm cache: {figures['start_to_first_decision_s']} s (goal <= 5 s)")
     print(figures["socketcand"])
-    figures.update(calibration_ms=round(calibration * 1e3, 1), load_average=round(load, 2),
+    figures.update(calibration_1e7_additions_s=round(calibration, 3), load_average=round(load, 2),
                    load_average_after=round(os.getloadavg()[0], 2))
     print(json.dumps(figures))
     return 0

@@ -12,6 +12,8 @@ this loop), and the daemon's own tasks:
   newest cycle, built in a worker thread (off the planning path) and published while someone subscribes to
   them; with nobody subscribed they are built only when a query asks for them (in Zenoh's thread);
 - health: at `daemon.health_hz` and on every state change; the `status` answer is refreshed with it;
+- garbage collection: after each cycle, what CPython's thresholds call for (`daemon.service.collector`), with
+  everything alive after start-up frozen out of the collector's view;
 - systemd: READY=1 once every sensor streams and the speed is known (or after `daemon.ready_timeout_s`, with
   a degraded STATUS=), STATUS= on every state change, WATCHDOG=1 only while cycles complete
   (`daemon.stall_limit_s`), STOPPING=1 on the way out.
@@ -35,6 +37,7 @@ from daemon.core.clock import NS_PER_S, Clock, SystemClock, seconds_to_ns
 from daemon.core.config.schema import AppConfig
 from daemon.runtime.messages import KEYS, EffectiveConfig, Message
 from daemon.runtime.navigator import Navigator, Outputs
+from daemon.service.collector import CycleCollector
 from daemon.service.notify import Notifier
 from daemon.service.publisher import ZenohApi
 from drivers.obd2.driver import CanDriver
@@ -92,6 +95,7 @@ class NavDaemon:
         self._dashboard_view: Any = None  # a daemon.runtime.dashboard.Dashboard once planning
         self._dashboard_lock = threading.Lock()  # the worker thread and a query's Zenoh thread build with it
         self._dashboard_seq = -1  # the cycle of the dashboard messages kept for the queryable
+        self._collector = CycleCollector()
         self.ready = False
         self.started_ns = self.clock.monotonic_ns()
         self.last_cycle_done_ns: int | None = None
@@ -143,6 +147,8 @@ class NavDaemon:
             log.warning("no lidar enabled: vehicle state and health only, no decisions")
         for coro, name in tasks:
             self._tasks.append(asyncio.create_task(coro, name=f"atlascar2-{name}"))
+        if self.nav.planning is not None:
+            self._collector.start()  # garbage collection after the cycles, not inside them
         self._status_line = ""
         self.notifier.notify(STATUS="waiting for sensors and CAN")
 
@@ -188,6 +194,7 @@ class NavDaemon:
         if self._executor is not None:
             self._executor.shutdown(wait=True, cancel_futures=True)
             self._executor = None
+        self._collector.stop()
         self.api.close()
         self.notifier.close()
 
@@ -241,8 +248,10 @@ class NavDaemon:
             if nav.errors == 1 or now - self._failure_logged_ns >= NS_PER_S:  # a failing cycle fails 50 times/s
                 log.exception("planning cycle failed (%d so far)", nav.errors)
                 self._failure_logged_ns = now
+            self._collector.after_cycle()
             return
         self.last_cycle_done_ns = clock.monotonic_ns()
+        self._collector.after_cycle()
 
     async def _cycles(self) -> None:
         """Cycles the trigger scans did not run themselves: coalesced triggers and the fallback timer."""

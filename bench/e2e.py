@@ -226,17 +226,17 @@ def thread_ticks(pid: int) -> dict[str, int]:
     return out
 
 
-CALIBRATION_ADDITIONS = 10_000_000
+_CALIBRATION = "total = 0\nfor i in range(10_000_000):\n    total += i\n"
+"""`.ci/run`'s calibration loop, run as it runs there: at module level (global names)."""
 
 
 def calibration_s() -> float:
-    """The machine's speed: the best of three timings of 1e7 pure-Python additions (`.ci/run`'s loop)."""
+    """The machine's speed: the best of three timings of `.ci/run`'s 1e7 pure-Python additions."""
+    code = compile(_CALIBRATION, "<calibration>", "exec")
     best = float("inf")
     for _ in range(3):
         start = time.perf_counter()
-        total = 0
-        for i in range(CALIBRATION_ADDITIONS):
-            total += i
+        exec(code, {})
         best = min(best, time.perf_counter() - start)
     return best
 
@@ -415,7 +415,7 @@ def main() -> int:
     calibration = calibration_s()
     load = os.getloadavg()[0]
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, load average {load:.2f}; "
-          f"calibration: 10,000,000 pure-Python additions in {calibration:.2f} s")
+          f"calibration: .ci/run's 1e7 pure-Python additions in {calibration:.2f} s (best of 3)")
     keys = "**" if args.dashboard else "decision"
     print(f"subscriber: {'every key (a dashboard)' if args.dashboard else 'decisions only'}")
     figures = coordinate(seconds, settle_s=3.0, keys=keys)

@@ -95,8 +95,8 @@ def test_recv_zero_gives_every_buffered_match_even_behind_filtered_frames(filter
                 ids = [0x300, 0x300, 0x200, 0x300, 0x200] + ([0x300] if filtered_last else [])
                 for frame_id in ids:
                     car.send(can.Message(arbitration_id=frame_id, data=b"\x01", is_extended_id=False))
-                first = bus.recv(WAIT_S)  # reads the socket: the rest of the burst is buffered by now
-                time.sleep(0.2)
+                time.sleep(0.2)  # the whole burst waits in the socket: the first read takes all of it
+                first = bus.recv(WAIT_S)  # the first match; the frames behind it stay in python-can's buffer
                 rest = []
                 while (msg := bus.recv(0)) is not None:
                     rest.append(msg)

@@ -90,6 +90,7 @@ class NavDaemon:
         self._can_error: str | None = None
         self._stop = asyncio.Event()
         self._trigger = asyncio.Event()
+        self._deferred = False  # a trigger scan left to the cycle task that no cycle has planned on yet
         self._tasks: list[asyncio.Task[None]] = []
         self._executor: ThreadPoolExecutor | None = None
         self._dashboard_view: Any = None  # a daemon.runtime.dashboard.Dashboard once planning
@@ -210,6 +211,7 @@ class NavDaemon:
             if self.clock.monotonic_ns() - self._cycle_started_ns >= MIN_INLINE_GAP_NS:
                 self._cycle(received.sensor)
             else:
+                self._deferred = True
                 self._trigger.set()
 
     def _on_state(self, change: StateChange) -> None:
@@ -239,6 +241,7 @@ class NavDaemon:
         nav, clock = self.nav, self.clock
         now = clock.monotonic_ns()
         self._cycle_started_ns = now
+        self._deferred = False  # this cycle plans on the newest scans: a deferred trigger is served too
         try:
             result = nav.cycle(now, self.vehicle_state(), trigger)
             self.publish(nav.decide(result, clock.wall_ns()))
@@ -265,7 +268,7 @@ class NavDaemon:
             except TimeoutError:
                 triggered = False
             self._trigger.clear()
-            if triggered:
+            if triggered and self._deferred:  # not if a trigger scan's own cycle has served it meanwhile
                 self._cycle(self.nav.trigger or "timer")
             elif self.clock.monotonic_ns() - self._cycle_started_ns >= fallback_ns:
                 self._cycle("timer")

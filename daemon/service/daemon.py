@@ -8,9 +8,12 @@ this loop), and the daemon's own tasks:
   sensor is silent, a cycle still runs every `daemon.fallback_cycle_s`, so degraded mode or the hold and its
   warning are published instead of silence. Triggers that arrive during a cycle coalesce into one (latest
   wins): a flood never queues cycles.
-- dashboard: at `daemon.dashboard_hz`, hypotheses, obstacles, free space and grid of the newest cycle are built
-  in a worker thread (off the planning path) and published, with the vehicle state;
+- dashboard: at `daemon.dashboard_hz`, the vehicle state; and hypotheses, obstacles, free space and grid of the
+  newest cycle, built in a worker thread (off the planning path) and published while someone subscribes to
+  them; with nobody subscribed they are built only when a query asks for them (in Zenoh's thread);
 - health: at `daemon.health_hz` and on every state change; the `status` answer is refreshed with it;
+- garbage collection: after each cycle, what CPython's thresholds call for (`daemon.service.collector`), with
+  everything alive after start-up frozen out of the collector's view;
 - systemd: READY=1 once every sensor streams and the speed is known (or after `daemon.ready_timeout_s`, with
   a degraded STATUS=), STATUS= on every state change, WATCHDOG=1 only while cycles complete
   (`daemon.stall_limit_s`), STOPPING=1 on the way out.
@@ -28,6 +31,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import threading
 import time
 from collections.abc import Awaitable, Callable
 from concurrent.futures import ThreadPoolExecutor
@@ -38,6 +42,7 @@ from daemon.core.config.schema import AppConfig
 from daemon.runtime.messages import KEYS, EffectiveConfig, Message
 from daemon.runtime.navigator import Navigator, Outputs
 from daemon.runtime.schedule import MIN_INLINE_GAP_NS
+from daemon.service.collector import CycleCollector
 from daemon.service.notify import Notifier
 from daemon.service.publisher import ZenohApi
 from daemon.service.recording import RecordingTap
@@ -57,7 +62,6 @@ RECORDING_CLOSE_S = 1.0
 """The recorder's last chunk and summary are written within this (a few ms); past it the file is left as a
 crash leaves it, readable up to its last closed chunk."""
 DASHBOARD_KEYS = ("hypotheses", "obstacles", "freespace")
-IDLE_DASHBOARD_NS = NS_PER_S
 
 
 async def _bounded(what: str, awaitable: Awaitable[object], timeout_s: float) -> None:
@@ -98,6 +102,10 @@ class NavDaemon:
         """A trigger scan waits for the cycle task (`daemon.runtime.schedule`)."""
         self._tasks: list[asyncio.Task[None]] = []
         self._executor: ThreadPoolExecutor | None = None
+        self._dashboard_view: Any = None  # a daemon.runtime.dashboard.Dashboard once planning
+        self._dashboard_lock = threading.Lock()  # the worker thread and a query's Zenoh thread build with it
+        self._dashboard_seq = -1  # the cycle of the dashboard messages kept for the queryable
+        self._collector = CycleCollector()
         self.ready = False
         self.started_ns = self.clock.monotonic_ns()
         self.last_cycle_done_ns: int | None = None
@@ -124,6 +132,11 @@ class NavDaemon:
             self.recording.start()  # a recording that cannot start fails the start-up, before any JIT
         self.notifier.notify(STATUS="starting: compiling or loading the numba kernels")
         self.nav = Navigator(config)  # JIT and coverage before any socket opens
+        if self.nav.planning is not None:
+            from daemon.runtime.dashboard import Dashboard  # free space and grid: the planner's numba kernels
+
+            self._dashboard_view = Dashboard(config)
+            self.api.build_on_query(DASHBOARD_KEYS, self._dashboard_for_query)
         self.api.open()
         self.api.set_latest("config", EffectiveConfig(stamp_ns=self.clock.monotonic_ns(), wall_ns=self.clock.wall_ns(),
                                                       config=config.model_dump(mode="json", by_alias=True)))
@@ -153,6 +166,8 @@ class NavDaemon:
             log.warning("no lidar enabled: vehicle state and health only, no decisions")
         for coro, name in tasks:
             self._tasks.append(asyncio.create_task(coro, name=f"atlascar2-{name}"))
+        if self.nav.planning is not None:
+            self._collector.start()  # garbage collection after the cycles, not inside them
         self._status_line = ""
         self.notifier.notify(STATUS="waiting for sensors and CAN")
 
@@ -207,6 +222,7 @@ class NavDaemon:
             self._executor = None
         if self.recording is not None:  # its writer thread finishes the file; a bounded wait
             await asyncio.to_thread(self.recording.close, RECORDING_CLOSE_S)
+        self._collector.stop()
         self.api.close()
         self.notifier.close()
 
@@ -261,8 +277,10 @@ class NavDaemon:
             if nav.errors == 1 or now - self._failure_logged_ns >= NS_PER_S:  # a failing cycle fails 50 times/s
                 log.exception("planning cycle failed (%d so far)", nav.errors)
                 self._failure_logged_ns = now
+            self._collector.after_cycle()
             return
         self.last_cycle_done_ns = clock.monotonic_ns()
+        self._collector.after_cycle()
 
     async def _cycles(self) -> None:
         """Cycles the trigger scans did not run themselves: coalesced triggers and the fallback timer."""
@@ -283,32 +301,40 @@ class NavDaemon:
             self.publish(self.nav.tick(self.clock.monotonic_ns(), self.clock.wall_ns()))
             await asyncio.sleep(0)
 
+    def _build_dashboard(self, result: Any, wall_ns: int) -> Outputs:
+        with self._dashboard_lock:
+            outputs: Outputs = self._dashboard_view.build(result, wall_ns)
+            self._dashboard_seq = result.seq
+        return outputs
+
+    def _dashboard_for_query(self) -> Outputs:
+        """The dashboard's messages of the newest cycle for a query, unless the kept ones are of that cycle
+        (Zenoh's thread: no Zenoh call here)."""
+        result = None if self.nav is None else self.nav.latest
+        if result is None or result.seq == self._dashboard_seq:
+            return []
+        return self._build_dashboard(result, self.clock.wall_ns())
+
     async def _dashboard(self) -> None:
         assert self.nav is not None and self._executor is not None
-        dashboard = None
-        if self.nav.planning is not None:
-            from daemon.runtime.dashboard import Dashboard  # free space and grid: the planner's numba kernels
-
-            dashboard = Dashboard(self.config)
         period = 1.0 / self.config.daemon.dashboard_hz
         loop = asyncio.get_running_loop()
-        shown, built_ns = -1, 0
+        shown = -1
         while True:
             await self.clock.sleep(period)
-            wall, now = self.clock.wall_ns(), self.clock.monotonic_ns()
+            wall = self.clock.wall_ns()
             self.publish([("vehicle", Navigator.vehicle_report(self.vehicle_state(), wall)),
                           *self.nav.min_dist(wall)])
             result = self.nav.latest
-            if dashboard is None or result is None or result.seq == shown:
+            if self._dashboard_view is None or result is None or result.seq == shown:
                 continue
-            # Nobody subscribed to the dashboard's keys: build them once a second only, for the queryable
-            # (the merged polygon alone is a shapely union of ~10 ms).
-            watched = any(self.api.subscribed(k) for k in DASHBOARD_KEYS)
-            if not watched and now - built_ns < IDLE_DASHBOARD_NS:
+            # Nobody subscribed to the dashboard's keys (nor in this process): not built (the merged polygon
+            # alone is a shapely union of ~10 ms); a query builds them (`_dashboard_for_query`).
+            if self.on_output is None and not any(self.api.subscribed(k) for k in DASHBOARD_KEYS):
                 continue
-            shown, built_ns = result.seq, now
+            shown = result.seq
             try:
-                outputs = await loop.run_in_executor(self._executor, dashboard.build, result, wall)
+                outputs = await loop.run_in_executor(self._executor, self._build_dashboard, result, wall)
             except Exception:
                 log.exception("dashboard messages failed")
                 continue

@@ -22,9 +22,12 @@ import asyncio
 import contextlib
 import ipaddress
 import logging
+import sys
 import time
 from collections import Counter
+from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import can
@@ -33,6 +36,7 @@ from daemon.core.clock import NS_PER_S, Clock, SystemClock
 from daemon.core.config import AppConfig
 from daemon.recording.format import LidarChannel, can_topic, lidar_topic
 from daemon.recording.reader import DriveLog
+from daemon.replay.control import PlayControl
 from daemon.replay.errors import ReplaySetupError
 from daemon.replay.timeline import Timeline, Window
 
@@ -41,6 +45,12 @@ log = logging.getLogger(__name__)
 BATCH_NS = 500_000
 """CAN frames due within this of each other are sent together, without sleeping between them."""
 POLL_S = 0.05
+READY_QUIET_NS = 300_000_000
+"""The daemon has finished its start-up exchange with an emulator once it streams and has sent nothing for
+this long (the LMS1xx login and writes, the LD-MRS parameter reads come in quick succession)."""
+SOCKETCAND_SETTLE_NS = 300_000_000
+"""A socketcand client in raw mode gets no frames for the server's handshake quiet (0.2 s): the replay starts
+after this, so that none of the first frames are withheld from it."""
 
 
 def _loopback(host: str) -> bool:
@@ -94,14 +104,27 @@ def can_output_for(config: AppConfig, *, interface: str | None = None, channel: 
 
 @dataclass(frozen=True)
 class HilOptions:
+    """How a HIL replay plays (`atlascar2 replay LOG` without `--fast`)."""
+
     speed: float = 1.0
+    """Replay time per wall time: 2.0 plays a drive in half its time (the recorded gaps shrink alike)."""
     start_s: float | None = None
+    """Seconds from the log's first message where the window starts (default: the start)."""
     end_s: float | None = None
+    """Seconds from the log's first message where the window ends (default: the end)."""
     loop: bool = False
+    """Play the window again and again until stopped."""
     wait: bool = True
     """Start playing once the daemon streams from every emulator (and has connected to socketcand)."""
     can_bus: str | None = None
     """The log's CAN bus to play (default: the configuration's channel, or the log's only bus)."""
+    serve_socketcand: tuple[str, int] | None = None
+    """Serve the replayed bus over socketcand on this loopback endpoint (a daemon in another process)."""
+    overrides: tuple[str, ...] = ()
+    """`--set KEY.PATH=VALUE` changes to the configuration (`daemon.replay.config`)."""
+    daemon_config_out: Path | None = None
+    """Where to write the configuration the daemon runs with (default: a file in the temporary directory,
+    removed at the end)."""
 
 
 @dataclass
@@ -139,6 +162,12 @@ class HilReplay:
         self._served_bus: can.BusABC | None = None
         self._server: Any = None
         self._player: asyncio.Task[None] | None = None
+        self._socketcand_raw_ns: int | None = None
+        self.started_ns: int | None = None
+        """When the window began to play (the clock's monotonic ns; None before)."""
+        self.control = PlayControl()
+        """Pause and resume (`daemon.replay.control`): the timeline holds while paused."""
+        self.control.subscribe(self._on_pause)
 
     # ----------------------------------------------------------------------------------------- set-up
     def _choose_can_topic(self) -> str | None:
@@ -265,30 +294,67 @@ class HilReplay:
 
     # ------------------------------------------------------------------------------------------ running
     def clients_ready(self) -> bool:
-        """The daemon streams from every emulator and (when serving socketcand) is connected in raw mode."""
-        if any(emulator.streaming_clients == 0 for emulator in self.emulators.values()):
-            return False
+        """The daemon streams from every emulator and has been quiet on each for `READY_QUIET_NS` (its start-up
+        exchange is over), and, when serving socketcand, has been connected in raw mode for
+        `SOCKETCAND_SETTLE_NS`."""
+        now = self.clock.monotonic_ns()
+        for emulator in self.emulators.values():
+            if emulator.streaming_clients == 0:
+                return False
+            if emulator.last_request_ns is not None and now - emulator.last_request_ns < READY_QUIET_NS:
+                return False
         if self._server is not None:
-            return any(client.state == "raw" for client in self._server.status().clients)
+            if not any(client.state == "raw" for client in self._server.status().clients):
+                self._socketcand_raw_ns = None
+                return False
+            if self._socketcand_raw_ns is None:
+                self._socketcand_raw_ns = now
+            return now - self._socketcand_raw_ns >= SOCKETCAND_SETTLE_NS
         return True
 
-    async def run(self, stop: asyncio.Event | None = None) -> HilReport:
-        """Wait for the daemon (with `wait`), play the window (looping: until `stop`), and return the report."""
+    def waiting_for(self) -> str:
+        """What the replay still waits for, in words (the progress bar's text before the start)."""
+        missing = [name for name, emulator in self.emulators.items() if emulator.streaming_clients == 0]
+        if missing:
+            return "waiting for the daemon to connect to " + ", ".join(sorted(missing))
+        return "waiting for the daemon's start-up to finish"
+
+    def _on_pause(self, paused: bool) -> None:
+        now = self.clock.monotonic_ns()
+        if paused:
+            self.timeline.pause(now)
+        else:
+            self.timeline.resume(now)
+
+    async def run(self, stop: asyncio.Event | None = None, *, tick: Callable[[], None] | None = None) -> HilReport:
+        """Wait for the daemon (with `wait`), play the window (looping: until `stop`), and return the report.
+        `tick` is called about every 50 ms (the progress bar)."""
         stop = stop or asyncio.Event()
         while self.options.wait and not self.clients_ready() and not stop.is_set():
+            if tick is not None:
+                tick()
             with contextlib.suppress(TimeoutError):
                 await asyncio.wait_for(stop.wait(), POLL_S)
         if stop.is_set():
             return self._final_report()
-        self.timeline.start(self.clock.monotonic_ns())
+        now = self.clock.monotonic_ns()
+        self.timeline.start(now)
+        self.started_ns = now
+        if self.control.paused:
+            self.timeline.pause(now)
         if self._bus is not None:
             self._player = asyncio.create_task(self._play_can(), name="replay-can")
         while not stop.is_set():
+            if tick is not None:
+                tick()
             now = self.clock.monotonic_ns()
             if self.timeline.finished(now) and (self._player is None or self._player.done()):
                 break
             with contextlib.suppress(TimeoutError):
                 await asyncio.wait_for(stop.wait(), POLL_S)
+        if self._player is not None and self._player.done() and not self._player.cancelled() \
+                and self._player.exception() is not None:
+            raise self._player.exception()  # type: ignore[misc]  # checked just above
         return self._final_report()
 
     def _final_report(self) -> HilReport:
@@ -361,3 +427,105 @@ def _outgoing(message: can.Message) -> can.Message:
 def _drain(bus: can.BusABC) -> None:
     while bus.recv(timeout=0) is not None:
         pass
+
+
+# ------------------------------------------------------------------------------------------- the command
+def _say(line: str) -> None:
+    print(f"atlascar2 replay: {line}", file=sys.stderr, flush=True)
+
+
+def write_daemon_config(config: AppConfig, path: Path) -> Path:
+    """The daemon's configuration as a YAML file that `atlascar2 run --config` loads (paths absolute)."""
+    from daemon.core.config.loader import dump_config
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(dump_config(config), encoding="utf-8")
+    return path
+
+
+async def run_hil_command(log_path: str | Path, config_path: str | Path | None, options: HilOptions, *,
+                          interface: str | None = None, channel: str | None = None, progress: bool = True,
+                          stop: asyncio.Event | None = None,
+                          on_ready: Callable[[HilReplay, Path], None] | None = None) -> int:
+    """`atlascar2 replay LOG [--config FILE]` without `--fast`: serve the log until it has played (or, when
+    looping, until `stop`, SIGINT, SIGTERM or q), then print what was replayed. Exit codes: 0 played, 1 the
+    replay failed while playing, 2 it could not start (the error says why). `on_ready(replay, path)` is called
+    once the emulators listen and the daemon's configuration is written (tests start their daemon there)."""
+    import signal
+    import tempfile
+
+    from daemon.core.errors import ConfigError
+    from daemon.recording.errors import RecordingError
+    from daemon.replay.config import replay_config
+    from daemon.replay.control import terminal_keys
+    from daemon.replay.progress import ReplayProgress
+
+    try:
+        log = DriveLog.open(log_path)
+        config, notes = replay_config(log, None if config_path is None else str(config_path), list(options.overrides))
+        output = can_output_for(config, interface=interface, channel=channel, serve=options.serve_socketcand)
+        replay = HilReplay(log, config, options, output)
+    except (ConfigError, ReplaySetupError, RecordingError, FileNotFoundError, ValueError) as exc:
+        _say(str(exc))
+        return 2
+    for note in notes:
+        _say(note)
+    for damage in log.damage:
+        _say(f"{damage} (what comes before it is replayed)")
+    stop = stop or asyncio.Event()
+    loop = asyncio.get_running_loop()
+    handled: list[signal.Signals] = []
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        with contextlib.suppress(NotImplementedError, RuntimeError, ValueError):
+            loop.add_signal_handler(signum, stop.set)
+            handled.append(signum)
+    with tempfile.TemporaryDirectory(prefix="atlascar2-replay-") as scratch:
+        try:
+            try:
+                await replay.start()
+            except ReplaySetupError as exc:
+                _say(str(exc))
+                return 2
+            for note in replay.report.notes:
+                _say(note)
+            target = options.daemon_config_out or Path(scratch) / "daemon.yaml"
+            path = write_daemon_config(replay.daemon_config(), target)
+            _say(describe_endpoints(replay))
+            _say(f"the daemon connects with: atlascar2 run --config {path}")
+            if on_ready is not None:
+                on_ready(replay, path)
+            with terminal_keys(replay.control, stop) as keys, \
+                    ReplayProgress(enabled=progress, looping=options.loop) as bar:
+                if keys:
+                    _say("space pauses and resumes, q stops")
+
+                def tick() -> None:
+                    if not replay.timeline.started:
+                        bar.waiting(replay.waiting_for())
+                        return
+                    position, total, passes = replay.progress()
+                    bar.update(position, total, passes, replay.control.paused, options.speed)
+
+                report = await replay.run(stop, tick=tick if bar.active else None)
+        except (can.CanError, OSError) as exc:
+            _say(f"the replay failed: {exc}")
+            return 1
+        finally:
+            await replay.close()
+            for signum in handled:
+                loop.remove_signal_handler(signum)
+    _say(report.summary())
+    return 0
+
+
+def describe_endpoints(replay: HilReplay) -> str:
+    """Where the replay serves what, in one line."""
+    parts = [f"{name} on 127.0.0.1:{port}" for name, port in sorted(replay.ports.items())]
+    output = replay.can_output
+    if replay.can_topic is None:
+        parts.append("no CAN frames in the log")
+    elif output.serve is not None:
+        parts.append(f"CAN over socketcand on {output.serve[0]}:{replay.socketcand_port} ({output.channel})")
+    else:
+        parts.append(f"CAN on {output.interface}:{output.channel}")
+    return "serving " + "; ".join(parts)

@@ -12,11 +12,11 @@ were re-encoded as device telegrams by the importer, so they come out of here li
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from typing import Any, NamedTuple
 
-from daemon.recording.format import LidarChannel, LidarChunk
+from daemon.recording.format import DriveLogMessage, LidarChannel, LidarChunk
 from drivers.sick.decode_stream import detect_protocol
 from drivers.sick.drain import decoded_frames
 from drivers.sick.errors import ProtocolError
@@ -85,14 +85,15 @@ class ScanFramer:
         self.stats.bad_telegrams += 1
 
 
-def recorded_scans(chunks: Iterator[LidarChunk], channel: LidarChannel,
+def recorded_scans(messages: Iterable[DriveLogMessage], channel: LidarChannel,
                    stats: StreamStats | None = None) -> Iterator[RecordedScan]:
-    """The scans of one sensor's rx chunks (in receive order); the protocol from the channel or the bytes."""
+    """The scans of one sensor's rx chunks among `messages` (in receive order); the protocol from the channel
+    or the bytes."""
     framer: ScanFramer | None = None
     connection: int | None = None
     protocol = channel.protocol
-    for chunk in chunks:
-        if chunk.direction != "rx" or chunk.sensor != channel.sensor:
+    for chunk in messages:
+        if not isinstance(chunk, LidarChunk) or chunk.direction != "rx" or chunk.sensor != channel.sensor:
             continue
         if framer is None:
             protocol = protocol or detect_protocol(chunk.data)

@@ -92,6 +92,9 @@ class DeviceEmulator:
         self._refuse_task: asyncio.Task[None] | None = None
         self.telegrams_sent = 0
         self.connections = 0
+        self.last_request_ns: int | None = None
+        """When a client last sent anything (the emulator clock's monotonic ns): a client that has been quiet
+        for a while after subscribing has finished its start-up exchange."""
         self.pacer: Callable[[int], int | None] | None = None
         """Streaming on a schedule instead of every `period_s`: called with the previous telegram's due time
         (the emulator clock's monotonic ns), returns the next one's, or None when nothing is scheduled yet."""
@@ -203,6 +206,7 @@ class DeviceEmulator:
                     if task is not asyncio.current_task():
                         task.cancel()
                 return
+            self.last_request_ns = self.clock.monotonic_ns()
             for reply in client.session.receive(data):
                 await self._send(client, reply)
 

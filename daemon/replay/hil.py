@@ -131,6 +131,8 @@ class HilOptions:
 class HilReport:
     scans_sent: Counter[str] = field(default_factory=Counter)
     scans_skipped: Counter[str] = field(default_factory=Counter)
+    scans_held: Counter[str] = field(default_factory=Counter)
+    """The window's first scan, sent while waiting for the daemon (`HeldStart`)."""
     can_frames: int = 0
     loops: int = 0
     notes: list[str] = field(default_factory=list)
@@ -139,6 +141,40 @@ class HilReport:
         lidars = ", ".join(f"{n} {c} scans" + (f" ({self.scans_skipped[n]} skipped)" if self.scans_skipped[n]
                                                else "") for n, c in sorted(self.scans_sent.items()))
         return f"replayed {lidars or 'no lidar'}; {self.can_frames} CAN frames; {self.loops + 1} pass(es)"
+
+
+class HeldStart:
+    """An emulator's pacer and scan source: the recorded scans on the timeline once it has started; before,
+    the window's first scan again and again at the device's period.
+
+    A device streams from the moment a client subscribes, and the daemon's links treat silence as a dead
+    device (STALE, then a reconnect and a new start-up exchange). So while the replay waits for the daemon's
+    start-up to finish, the sensors stand still at the drive's first instant rather than fall silent; the
+    CAN frames have not begun, so the daemon holds its decisions (the speed is unknown) until the drive
+    plays."""
+
+    def __init__(self, paced: Any, first_scan: Any, timeline: Timeline, clock: Clock) -> None:
+        self.paced = paced
+        self.first_scan = first_scan
+        self.timeline = timeline
+        self.clock = clock
+        self.period_s: Callable[[], float] = lambda: 0.02
+        self.held = 0
+        """Scans sent before the start."""
+
+    def due_after(self, previous_ns: int) -> int | None:
+        if self.timeline.started:
+            due: int | None = self.paced.due_after(previous_ns)
+            return due
+        if self.first_scan is None:
+            return None
+        return max(previous_ns + int(self.period_s() * NS_PER_S), self.clock.monotonic_ns())
+
+    def next_scan(self, due_ns: int) -> Any | None:
+        if self.timeline.started:
+            return self.paced.next_scan(due_ns)
+        self.held += 1
+        return self.first_scan
 
 
 class HilReplay:
@@ -156,6 +192,7 @@ class HilReplay:
         self.report = HilReport()
         self.emulators: dict[str, Any] = {}
         self.sources: dict[str, Any] = {}
+        self.held: dict[str, HeldStart] = {}
         self.ports: dict[str, int] = {}
         self.can_topic = self._choose_can_topic()
         self._bus: can.BusABC | None = None
@@ -227,22 +264,25 @@ class HilReplay:
                                   channel)
 
         source = PacedScans(scans, self.timeline)
+        first = next(scans(), None)
+        held = HeldStart(source, None if first is None else first.scan, self.timeline, self.clock)
         emulator: Any
         if sensor.kind == "lms1xx":
             from drivers.sick.lms.emulator import LmsEmulator
 
-            emulator = LmsEmulator(source, framing=sensor.effective_protocol,  # type: ignore[arg-type]  # CoLa
+            emulator = LmsEmulator(held, framing=sensor.effective_protocol,  # type: ignore[arg-type]  # CoLa
                                    host="127.0.0.1", port=port, clock=self.clock)
         else:
             from drivers.sick.ldmrs.emulator import LdmrsEmulator
 
-            emulator = LdmrsEmulator(source, host="127.0.0.1", port=port, clock=self.clock)
-        emulator.pacer = source.due_after
+            emulator = LdmrsEmulator(held, host="127.0.0.1", port=port, clock=self.clock)
+        held.period_s = lambda: float(emulator.period_s)
+        emulator.pacer = held.due_after
         try:
             self.ports[name] = await emulator.start()
         except OSError as exc:
             raise ReplaySetupError(f"cannot serve {name} on 127.0.0.1:{port}: {exc.strerror or exc}") from None
-        self.emulators[name], self.sources[name] = emulator, source
+        self.emulators[name], self.sources[name], self.held[name] = emulator, source, held
         if source.exhausted:
             self.report.notes.append(f"{name}: no scan in the window")
 
@@ -361,6 +401,7 @@ class HilReplay:
         for name, source in self.sources.items():
             self.report.scans_sent[name] = source.sent
             self.report.scans_skipped[name] = source.skipped
+            self.report.scans_held[name] = self.held[name].held
         position = self.timeline.position(self.clock.monotonic_ns())
         self.report.loops = 0 if position is None else self.timeline.loop_of(max(0, position - 1))
         return self.report

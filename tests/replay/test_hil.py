@@ -80,9 +80,14 @@ async def test_the_driver_gets_every_recorded_scan_and_the_bus_every_frame_at_it
     log = synthetic_log(seconds=1.0)
     async with replaying(log, HilOptions()) as (replay, frames, scans):
         report = await asyncio.wait_for(replay.run(), 30 * machine_slowdown())
-        await until(lambda: len(scans) == len(log.scans), 2.0, "the last scans")
+        held = report.scans_held["lms_left"]
+        await until(lambda: len(scans) == held + len(log.scans), 2.0, "the last scans")
         origin = replay.started_ns
     assert report.scans_sent["lms_left"] == len(log.scans) and report.scans_skipped["lms_left"] == 0
+    # while the driver's start-up ran, the emulator sent the drive's first scan at the device's period
+    assert all(np.array_equal(s.scan.telegram.channel("DIST1").values, log.scans[0].channel("DIST1").values)
+               for s in scans[:held])
+    scans = scans[held:]
     assert report.can_frames == len(log.can_ns) == len(frames.got)
     assert frames.indices() == list(range(len(log.can_ns)))
     for (got_ns, _), recorded_ns in zip(frames.got, log.can_ns, strict=True):

@@ -171,15 +171,17 @@ async def record_live_drive(path: Path, *, seconds: float) -> LiveDrive:
 
 
 async def daemon_on_replay(log_path: Path, config: AppConfig, options: HilOptions, *,
-                           after_s: float = 0.3) -> tuple[list[m.Decision], HilReplay]:
-    """The unchanged daemon on a HIL replay of `log_path`; its decisions until `after_s` after the end."""
+                           after_s: float = 0.3) -> tuple[list[m.Decision], HilReplay, dict[str, int]]:
+    """The unchanged daemon on a HIL replay of `log_path`: its decisions until `after_s` after the end, the
+    replay, and the scans each of the daemon's lidar links decoded."""
     replay = HilReplay(DriveLog.open(log_path), config, options, can_output_for(config))
     decisions: list[m.Decision] = []
     await replay.start()
     try:
-        async with _daemon(replay.daemon_config(), _collector(decisions)):
+        async with _daemon(replay.daemon_config(), _collector(decisions)) as (daemon, _):
             await asyncio.wait_for(replay.run(), 60 * machine_slowdown())
             await asyncio.sleep(after_s)
+            scans = {name: link.scans for name, link in daemon.links.items()}
     finally:
         await replay.close()
-    return decisions, replay
+    return decisions, replay, scans

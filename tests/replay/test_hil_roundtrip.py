@@ -50,7 +50,7 @@ async def test_a_recorded_drive_replays_hil_to_the_decisions_of_the_live_run(tmp
     recorded = [r.value() for r in log.messages(topics=[DECISION_KEY])]
     assert [d["seq"] for d in recorded] == [d.seq for d in drive.decisions] and len(recorded) > 50
     config = private_config(drive.config)
-    replayed, replay = await daemon_on_replay(drive.log_path, config, HilOptions())
+    replayed, replay, _ = await daemon_on_replay(drive.log_path, config, HilOptions())
     assert replay.started_ns is not None
     assert replay.report.scans_skipped.total() <= 2, replay.report.summary()
     live = [(d.trigger_recv_ns - log.start_ns, d) for d in drive.decisions

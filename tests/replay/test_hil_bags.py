@@ -11,6 +11,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from livedrive import daemon_on_replay, private_config
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 from daemon.core.clock import NS_PER_S
@@ -22,7 +23,6 @@ from drivers.obd2.motion import MotionSample, ScriptedMotion
 from drivers.obd2.state import Gear
 from drivers.sick.ldmrs.scan import decode_scan as decode_ldmrs
 from drivers.sick.ldmrs.synthetic import synthetic_scan_body
-from livedrive import daemon_on_replay, private_config
 
 pytestmark = pytest.mark.timeout(120)
 CAN_FRAME = "can_msgs/msg/Frame"

@@ -80,7 +80,7 @@ def can_output_for(config: AppConfig, *, interface: str | None = None, channel: 
     can_config = config.can
     if serve is not None:
         if not _loopback(serve[0]):
-            raise ReplaySetupError(f"--serve-socketcand {serve[0]}: replay serves loopback addresses only")
+            raise ReplaySetupError(f"--socketcand {serve[0]}: replay serves loopback addresses only")
         return CanOutput("virtual", channel or can_config.channel, serve)
     if interface is None and can_config.interface == "socketcand":
         host = str(can_config.host)
@@ -95,7 +95,7 @@ def can_output_for(config: AppConfig, *, interface: str | None = None, channel: 
         if channel is None or not channel.startswith("vcan"):
             raise ReplaySetupError(
                 f"CAN bus socketcan:{channel}: replay plays onto virtual CAN interfaces (vcan*) only, never a real "
-                "bus; give --can-channel vcan0, or --serve-socketcand 127.0.0.1:29536 for a daemon in another "
+                "bus; give --channel vcan0, or --socketcand 127.0.0.1:29536 for a daemon in another "
                 "process")
         return CanOutput("socketcan", channel)
     raise ReplaySetupError(f"CAN interface {interface!r}: replay plays onto socketcan (vcan*), virtual or a "
@@ -212,7 +212,7 @@ class HilReplay:
         wanted = self.options.can_bus
         if wanted is not None:
             if wanted not in buses:
-                raise ReplaySetupError(f"--can-bus {wanted}: the log's CAN buses are {', '.join(buses) or 'none'}")
+                raise ReplaySetupError(f"--bus {wanted}: the log's CAN buses are {', '.join(buses) or 'none'}")
             return can_topic(wanted)
         if not buses:
             return None
@@ -220,7 +220,7 @@ class HilReplay:
             return can_topic(self.config.can.channel)
         if len(buses) == 1:
             return can_topic(buses[0])
-        raise ReplaySetupError(f"the log has CAN buses {', '.join(buses)}: choose one with --can-bus")
+        raise ReplaySetupError(f"the log has CAN buses {', '.join(buses)}: choose one with --bus")
 
     def served_sensors(self) -> dict[str, LidarChannel]:
         """The log's lidars that the configuration has (enabled), by name; the others are noted."""

@@ -182,7 +182,7 @@ async def test_replay_refuses_buses_and_addresses_it_must_not_write_to(synthetic
         can_output_for(config, interface="pcan", channel="PCAN_USBBUS1")
     assert can_output_for(config, interface="socketcan", channel="vcan0").channel == "vcan0"
     log = synthetic_log(seconds=0.2)
-    with pytest.raises(ReplaySetupError, match="--can-bus nope"):
+    with pytest.raises(ReplaySetupError, match="--bus nope"):
         HilReplay(DriveLog.open(log.path), config, HilOptions(can_bus="nope"), can_output_for(config))
 
 

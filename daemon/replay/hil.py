@@ -144,14 +144,15 @@ class HilReport:
 
 
 class HeldStart:
-    """An emulator's pacer and scan source: the recorded scans on the timeline once it has started; before,
-    the window's first scan again and again at the device's period.
+    """An emulator's pacer and scan source: the recorded scans on the timeline, and until the first of them
+    plays, the window's first scan again and again at the device's period.
 
     A device streams from the moment a client subscribes, and the daemon's links treat silence as a dead
-    device (STALE, then a reconnect and a new start-up exchange). So while the replay waits for the daemon's
-    start-up to finish, the sensors stand still at the drive's first instant rather than fall silent; the
-    CAN frames have not begun, so the daemon holds its decisions (the speed is unknown) until the drive
-    plays."""
+    device (STALE after their silence limit, then a reconnect and a new start-up exchange). So while the
+    replay waits for the daemon's start-up to finish, and after the start until the sensor's first recorded
+    scan is due (a log recorded by a daemon begins with its own start-up: the CAN frames come first, the
+    scans a second later), the sensor stands still at the drive's first instant rather than falls silent.
+    Before the start no CAN frame has played, so the daemon holds its decisions (the speed is unknown)."""
 
     def __init__(self, paced: Any, first_scan: Any, timeline: Timeline, clock: Clock) -> None:
         self.paced = paced
@@ -160,19 +161,24 @@ class HeldStart:
         self.clock = clock
         self.period_s: Callable[[], float] = lambda: 0.02
         self.held = 0
-        """Scans sent before the start."""
+        """Scans sent before the first recorded one."""
+
+    @property
+    def holding(self) -> bool:
+        return self.first_scan is not None and self.paced.sent == 0
 
     def due_after(self, previous_ns: int) -> int | None:
-        if self.timeline.started:
-            due: int | None = self.paced.due_after(previous_ns)
-            return due
-        if self.first_scan is None:
-            return None
-        return max(previous_ns + int(self.period_s() * NS_PER_S), self.clock.monotonic_ns())
+        real: int | None = self.paced.due_after(previous_ns) if self.timeline.started else None
+        if not self.holding:
+            return real
+        hold = max(previous_ns + int(self.period_s() * NS_PER_S), self.clock.monotonic_ns())
+        return hold if real is None else min(real, hold)
 
     def next_scan(self, due_ns: int) -> Any | None:
         if self.timeline.started:
-            return self.paced.next_scan(due_ns)
+            scan = self.paced.next_scan(due_ns)
+            if scan is not None or not self.holding:
+                return scan
         self.held += 1
         return self.first_scan
 
@@ -403,7 +409,8 @@ class HilReplay:
             self.report.scans_skipped[name] = source.skipped
             self.report.scans_held[name] = self.held[name].held
         position = self.timeline.position(self.clock.monotonic_ns())
-        self.report.loops = 0 if position is None else self.timeline.loop_of(max(0, position - 1))
+        if self.timeline.loop and position is not None:
+            self.report.loops = self.timeline.loop_of(max(0, position - 1))
         return self.report
 
     def progress(self) -> tuple[float, float, int]:

@@ -3,6 +3,7 @@ runs in the qemu VM, where every import costs seconds)."""
 
 from __future__ import annotations
 
+import asyncio
 import itertools
 from collections.abc import Callable
 from pathlib import Path
@@ -11,6 +12,19 @@ from typing import Any
 import pytest
 
 _logs = itertools.count()
+
+
+@pytest.fixture(scope="session")
+def recorded_drive(tmp_path_factory: pytest.TempPathFactory) -> Any:
+    """A drive of the emulated car with the daemon on it, recorded once per session (`livedrive.LiveDrive`):
+    recorded on an event loop of its own, in a thread, so that no test's loop is touched."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    from livedrive import record_live_drive
+
+    path = tmp_path_factory.mktemp("drive") / "drive.mcap"
+    with ThreadPoolExecutor(1) as pool:
+        return pool.submit(asyncio.run, record_live_drive(path, seconds=2.0)).result()
 
 
 @pytest.fixture

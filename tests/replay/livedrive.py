@@ -33,6 +33,7 @@ from daemon.recording.reader import DriveLog
 from daemon.recording.recorder import Recorder
 from daemon.replay.hil import HilOptions, HilReplay, can_output_for
 from daemon.runtime import messages as m
+from daemon.runtime.navigator import Navigator
 from daemon.service.daemon import NavDaemon
 from daemon.service.notify import Notifier
 from ports import free_port
@@ -135,6 +136,7 @@ async def _daemon(config: AppConfig, on_output: Callable[[str, m.Message], None]
 async def record_live_drive(path: Path, *, seconds: float) -> LiveDrive:
     """The emulated car driving `seconds` with the daemon on it, recorded (see the module docstring)."""
     config = private_config()
+    await asyncio.to_thread(Navigator, config)  # the numba kernels compiled (or loaded) before the drive begins
     clock = SystemClock()
     rig = EmulatedCar(config, Scenario(faults=()), clock)
     lidars = [LidarChannel(name, s.effective_protocol, s.kind, str(s.host), s.effective_port)

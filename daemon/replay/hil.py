@@ -1,26 +1,29 @@
 """Hardware-in-the-loop replay: a drive log served as the car, to an unchanged `atlascar2 run`.
 
-    replay = HilReplay(log, config, options)            # config: what the daemon runs with
+    replay = HilReplay(log, config, options, can_output_for(config))   # config: the daemon's (ports, bus)
     await replay.start()                                # emulators listen, the CAN bus is open (and served)
-    write(replay.daemon_config())                       # where the daemon finds them
+    write_daemon_config(replay.daemon_config(), path)   # where the daemon finds them
     report = await replay.run(stop)                     # waits for the daemon, plays the window, returns
     await replay.close()
 
+    exit_code = await run_hil_command(log_path, config_path, HilOptions(speed=2.0), progress=True)  # the CLI
+
 Each recorded lidar is served by its device's emulator on 127.0.0.1 (`drivers.sick.*.emulator`), which
 answers the daemon's start-up exchange as the device does and then streams the recorded scans, each when
-its replay instant plays (`daemon.replay.sources.PacedScans` as its pacer), restamped with the emulator's
-clock and counters as a device would stamp them. The recorded CAN frames go onto a python-can bus at their
-times: SocketCAN (`vcan*` only: a replay never writes to a car's bus), or python-can's `virtual` bus in this
-process, served over socketcand on loopback for a daemon in another process. With `wait` (the default) the
-log starts playing once the daemon streams from every emulator (and, when serving socketcand, has
-connected), so that its start-up does not eat the beginning of the drive.
+its replay instant plays (`daemon.replay.sources.PacedScans`), restamped with the emulator's clock and
+counters as a device stamps them; before the first of them, the window's first scan is held
+(`daemon.replay.hold.HeldStart`). The recorded CAN frames go onto a python-can bus at their times
+(`daemon.replay.output`: `vcan*` or `virtual`, the latter served over socketcand on loopback for a daemon in
+another process; never a car's bus). With `wait` (the default) the log starts playing once the daemon
+streams from every emulator and its start-up exchange is over (and, when serving socketcand, it has
+connected), so that its start-up does not eat the beginning of the drive. `control` pauses and resumes
+(`daemon.replay.control`). docs/replay.md.
 """
 
 from __future__ import annotations
 
 import asyncio
 import contextlib
-import ipaddress
 import logging
 import sys
 import time
@@ -38,6 +41,8 @@ from daemon.recording.format import LidarChannel, can_topic, lidar_topic
 from daemon.recording.reader import DriveLog
 from daemon.replay.control import PlayControl
 from daemon.replay.errors import ReplaySetupError
+from daemon.replay.hold import HeldStart
+from daemon.replay.output import CanOutput, can_output_for, is_loopback
 from daemon.replay.timeline import Timeline, Window
 
 log = logging.getLogger(__name__)
@@ -51,55 +56,6 @@ this long (the LMS1xx login and writes, the LD-MRS parameter reads come in quick
 SOCKETCAND_SETTLE_NS = 300_000_000
 """A socketcand client in raw mode gets no frames for the server's handshake quiet (0.2 s): the replay starts
 after this, so that none of the first frames are withheld from it."""
-
-
-def _loopback(host: str) -> bool:
-    if host == "localhost":
-        return True
-    try:
-        return ipaddress.ip_address(host).is_loopback
-    except ValueError:
-        return False
-
-
-@dataclass(frozen=True)
-class CanOutput:
-    """Where the replayed frames go: a python-can bus, and optionally a socketcand server on it."""
-
-    interface: str
-    """`virtual` (this process; with `serve` for others) or `socketcan` (a `vcan*` channel)."""
-    channel: str
-    serve: tuple[str, int] | None = None
-    """socketcand endpoint (loopback) serving the bus to other processes."""
-
-
-def can_output_for(config: AppConfig, *, interface: str | None = None, channel: str | None = None,
-                   serve: tuple[str, int] | None = None) -> CanOutput:
-    """The CAN output for the daemon's configuration and the command line's choices; ReplaySetupError for a
-    bus a replay must not write to (a real SocketCAN bus, a network interface)."""
-    can_config = config.can
-    if serve is not None:
-        if not _loopback(serve[0]):
-            raise ReplaySetupError(f"--socketcand {serve[0]}: replay serves loopback addresses only")
-        return CanOutput("virtual", channel or can_config.channel, serve)
-    if interface is None and can_config.interface == "socketcand":
-        host = str(can_config.host)
-        if not _loopback(host):
-            raise ReplaySetupError(f"can.host {host}: replay serves socketcand on loopback only")
-        return CanOutput("virtual", channel or can_config.channel, (host, can_config.effective_port))
-    interface = interface or can_config.interface
-    channel = channel or (can_config.channel if interface == can_config.interface else None)
-    if interface == "virtual":
-        return CanOutput("virtual", channel or "atlascar2")
-    if interface == "socketcan":
-        if channel is None or not channel.startswith("vcan"):
-            raise ReplaySetupError(
-                f"CAN bus socketcan:{channel}: replay plays onto virtual CAN interfaces (vcan*) only, never a real "
-                "bus; give --channel vcan0, or --socketcand 127.0.0.1:29536 for a daemon in another "
-                "process")
-        return CanOutput("socketcan", channel)
-    raise ReplaySetupError(f"CAN interface {interface!r}: replay plays onto socketcan (vcan*), virtual or a "
-                           "socketcand server on loopback only")
 
 
 @dataclass(frozen=True)
@@ -141,46 +97,6 @@ class HilReport:
         lidars = ", ".join(f"{n} {c} scans" + (f" ({self.scans_skipped[n]} skipped)" if self.scans_skipped[n]
                                                else "") for n, c in sorted(self.scans_sent.items()))
         return f"replayed {lidars or 'no lidar'}; {self.can_frames} CAN frames; {self.loops + 1} pass(es)"
-
-
-class HeldStart:
-    """An emulator's pacer and scan source: the recorded scans on the timeline, and until the first of them
-    plays, the window's first scan again and again at the device's period.
-
-    A device streams from the moment a client subscribes, and the daemon's links treat silence as a dead
-    device (STALE after their silence limit, then a reconnect and a new start-up exchange). So while the
-    replay waits for the daemon's start-up to finish, and after the start until the sensor's first recorded
-    scan is due (a log recorded by a daemon begins with its own start-up: the CAN frames come first, the
-    scans a second later), the sensor stands still at the drive's first instant rather than falls silent.
-    Before the start no CAN frame has played, so the daemon holds its decisions (the speed is unknown)."""
-
-    def __init__(self, paced: Any, first_scan: Any, timeline: Timeline, clock: Clock) -> None:
-        self.paced = paced
-        self.first_scan = first_scan
-        self.timeline = timeline
-        self.clock = clock
-        self.period_s: Callable[[], float] = lambda: 0.02
-        self.held = 0
-        """Scans sent before the first recorded one."""
-
-    @property
-    def holding(self) -> bool:
-        return self.first_scan is not None and self.paced.sent == 0
-
-    def due_after(self, previous_ns: int) -> int | None:
-        real: int | None = self.paced.due_after(previous_ns) if self.timeline.started else None
-        if not self.holding:
-            return real
-        hold = max(previous_ns + int(self.period_s() * NS_PER_S), self.clock.monotonic_ns())
-        return hold if real is None else min(real, hold)
-
-    def next_scan(self, due_ns: int) -> Any | None:
-        if self.timeline.started:
-            scan = self.paced.next_scan(due_ns)
-            if scan is not None or not self.holding:
-                return scan
-        self.held += 1
-        return self.first_scan
 
 
 class HilReplay:
@@ -262,7 +178,7 @@ class HilReplay:
 
         sensor = self.config.sensors[name]
         host = str(sensor.host)
-        port = sensor.effective_port if _loopback(host) else 0
+        port = sensor.effective_port if is_loopback(host) else 0
         window, topic = self.window, lidar_topic(name)
 
         def scans() -> Any:
@@ -318,7 +234,7 @@ class HilReplay:
         for name, sensor in self.config.sensors.items():
             if name in self.ports:
                 sensors[name] = sensor.model_copy(update={"host": "127.0.0.1", "port": self.ports[name]})
-            elif sensor.enabled and not _loopback(str(sensor.host)):
+            elif sensor.enabled and not is_loopback(str(sensor.host)):
                 sensors[name] = sensor.model_copy(update={"enabled": False})
             else:
                 sensors[name] = sensor

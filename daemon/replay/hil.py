@@ -43,6 +43,7 @@ from daemon.replay.control import PlayControl
 from daemon.replay.errors import ReplaySetupError
 from daemon.replay.hold import HeldStart
 from daemon.replay.output import CanOutput, can_output_for, is_loopback
+from daemon.replay.streams import kind_of, recorded_scans
 from daemon.replay.timeline import Timeline, Window
 
 log = logging.getLogger(__name__)
@@ -154,6 +155,11 @@ class HilReplay:
                 self.report.notes.append(f"{name}: recorded, but not an enabled sensor of the configuration: "
                                          "not served")
                 continue
+            recorded_kind = kind_of(channel, channel.protocol)
+            if recorded_kind is not None and recorded_kind != sensor.kind:
+                raise ReplaySetupError(f"sensors.{name}.kind is {sensor.kind}, but the log's {name} stream is an "
+                                       f"{recorded_kind}'s ({channel.protocol or 'protocol unknown'}): give the "
+                                       "configuration the log was recorded with")
             served[name] = channel
         for name in self.config.enabled_sensors:
             if name not in recorded:
@@ -174,7 +180,6 @@ class HilReplay:
 
     async def _serve(self, name: str, channel: LidarChannel) -> None:
         from daemon.replay.sources import PacedScans
-        from daemon.replay.streams import recorded_scans
 
         sensor = self.config.sensors[name]
         host = str(sensor.host)

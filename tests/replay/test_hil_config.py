@@ -71,3 +71,16 @@ async def test_the_command_exits_2_with_the_reason(tmp_path: Path, capsys: pytes
     assert "vcan" in capsys.readouterr().err
     assert await run_hil_command(log.path, None, HilOptions(start_s=5.0), progress=False) == 2
     assert "the window is empty" in capsys.readouterr().err
+
+
+async def test_a_configuration_whose_sensor_is_another_device_is_refused(tmp_path: Path) -> None:
+    from daemon.core.config import parse_config
+    from daemon.replay.hil import HilReplay, can_output_for
+
+    log = DriveLog.open(write_synthetic_log(tmp_path / "drive.mcap", lms_config(), seconds=0.1).path)
+    wrong = parse_config("sensors:\n  lms_left: {kind: ldmrs, host: 127.0.0.1, port: 12002}\n"
+                         "can: {interface: virtual, channel: wrong-kind}\n")
+    replay = HilReplay(log, wrong, HilOptions(), can_output_for(wrong))
+    with pytest.raises(ReplaySetupError, match=r"sensors\.lms_left\.kind is ldmrs"):
+        await replay.start()
+    assert replay.emulators == {}

@@ -460,6 +460,10 @@ async def run_hil_command(log_path: str | Path, config_path: str | Path | None, 
             target = options.daemon_config_out or Path(scratch) / "daemon.yaml"
             path = write_daemon_config(replay.daemon_config(), target)
             _say(describe_endpoints(replay))
+            if replay.can_topic is not None and output.interface == "virtual" and output.serve is None:
+                _say(f"python-can's virtual bus {output.channel} exists in this process only: for `atlascar2 run` "
+                     "in another process give --socketcand 127.0.0.1:29536 (or --interface socketcan --channel "
+                     "vcan0)")
             _say(f"the daemon connects with: atlascar2 run --config {path}")
             if on_ready is not None:
                 on_ready(replay, path)

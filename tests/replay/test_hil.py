@@ -226,6 +226,7 @@ async def test_the_command_plays_a_log_and_says_why_it_cannot(synthetic_log: Any
     err = capsys.readouterr().err
     assert code == 0 and seen["path"] == out and f"atlascar2 run --config {out}" in err
     assert f"lms_left on 127.0.0.1:{seen['port']}" in err and "30 CAN frames" in err
+    assert "exists in this process only" in err  # a virtual bus: the daemon of another process reads nothing
     from daemon.core.config import load_config
 
     assert load_config(out).sensors["lms_left"].port == seen["port"]

@@ -43,7 +43,7 @@ from daemon.replay.control import PlayControl
 from daemon.replay.errors import ReplaySetupError
 from daemon.replay.hold import HeldStart
 from daemon.replay.output import CanOutput, can_output_for, is_loopback
-from daemon.replay.streams import kind_of, recorded_scans
+from daemon.replay.streams import kind_of, recorded_ldmrs_facts, recorded_scans
 from daemon.replay.timeline import Timeline, Window
 
 log = logging.getLogger(__name__)
@@ -202,7 +202,12 @@ class HilReplay:
         else:
             from drivers.sick.ldmrs.emulator import LdmrsEmulator
 
-            emulator = LdmrsEmulator(held, host="127.0.0.1", port=port, clock=self.clock)
+            facts = recorded_ldmrs_facts(self.log.messages(topics=[topic]), channel)
+            emulator = LdmrsEmulator(held, host="127.0.0.1", port=port, clock=self.clock,
+                                     beam_tilt_rad=facts.beam_tilt_rad or 0.0, status=facts.status)
+            if facts.beam_tilt_rad is None:
+                self.report.notes.append(f"{name}: the log holds no beam tilt (no recorded start-up): the emulator "
+                                         "says 0")
         held.period_s = lambda: float(emulator.period_s)
         emulator.pacer = held.due_after
         try:

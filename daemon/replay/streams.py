@@ -107,3 +107,53 @@ def recorded_scans(messages: Iterable[DriveLogMessage], channel: LidarChannel,
             framer.restart()
         for scan in framer.feed(chunk.data):
             yield RecordedScan(chunk.recv_ns, scan)
+
+
+@dataclass
+class LdmrsFacts:
+    """What an LD-MRS said about itself in a recorded start-up exchange (None: not recorded)."""
+
+    beam_tilt_rad: float | None = None
+    status: Any = None
+    """`drivers.sick.ldmrs.messages.DeviceStatus` of its GetStatus reply."""
+
+
+FACTS_SCAN_BYTES = 1 << 20
+"""The start-up replies come before streaming: only the first MiB of a stream is searched for them."""
+
+
+def recorded_ldmrs_facts(messages: Iterable[DriveLogMessage], channel: LidarChannel) -> LdmrsFacts:
+    """The beam tilt (parameter 0x3302) and the device status from the replies in an LD-MRS's recorded rx
+    stream, so that a HIL emulator tells the daemon what the recorded device told it (the daemon computes
+    each point's elevation from the tilt). Bad frames are skipped; a stream without replies gives Nones."""
+    from drivers.sick.ldmrs.framing import DATA_TYPE_REPLY
+    from drivers.sick.ldmrs.messages import CMD_GET_PARAMETER, PARAM_BEAM_TILT, decode_reply, int16_value
+
+    facts = LdmrsFacts()
+    framer = LdmrsFramer()
+    read = 0
+    for chunk in messages:
+        if not isinstance(chunk, LidarChunk) or chunk.direction != "rx" or chunk.sensor != channel.sensor:
+            continue
+        framer.feed(chunk.data)
+        read += len(chunk.data)
+        while True:
+            try:
+                frame = framer.next_frame()
+            except ProtocolError:
+                continue
+            if frame is None:
+                break
+            if frame.data_type != DATA_TYPE_REPLY:
+                continue
+            try:
+                reply = decode_reply(frame.body)
+            except ProtocolError:
+                continue
+            if reply.command_id == CMD_GET_PARAMETER and reply.parameter == PARAM_BEAM_TILT and reply.value is not None:
+                facts.beam_tilt_rad = int16_value(reply.value) * 1e-4
+            elif reply.status is not None:
+                facts.status = reply.status
+        if read >= FACTS_SCAN_BYTES or (facts.beam_tilt_rad is not None and facts.status is not None):
+            break
+    return facts

@@ -57,7 +57,8 @@ async def test_the_replayed_ldmrs_tells_the_driver_the_recorded_tilt_and_identit
     assert not replay.report.notes
     got: list[Any] = []
     sensor = replay.daemon_config().sensors["ldmrs"]
-    client = LdmrsClient(str(sensor.host), sensor.port, name="ldmrs", clock=SystemClock(), on_scan=got.append)
+    client = LdmrsClient(str(sensor.host), sensor.port, name="ldmrs", clock=SystemClock(), on_scan=got.append,
+                         silence_timeout_s=10.0)  # a stalled loop on a loaded machine must not reconnect
     client.start()
     try:
         result = await asyncio.wait_for(replay.run(), 30)

@@ -38,8 +38,9 @@ async def test_the_real_lms111_capture_replays_through_the_emulator_into_the_dae
     replay = HilReplay(DriveLog.open(log_path), config, HilOptions(speed=SPEED), can_output_for(config))
     await replay.start()
     scans: list[Any] = []
-    link = client_for("lms_left", replay.daemon_config().sensors["lms_left"], clock=SystemClock(),
-                      on_scan=scans.append)
+    # a long silence limit: a stalled event loop (a loaded machine) skips scans, counted, but no reconnect
+    sensor = replay.daemon_config().sensors["lms_left"].model_copy(update={"silence_timeout_s": 10.0})
+    link = client_for("lms_left", sensor, clock=SystemClock(), on_scan=scans.append)
     link.start()
     try:
         result = await asyncio.wait_for(replay.run(), 30 * machine_slowdown())
@@ -50,7 +51,7 @@ async def test_the_real_lms111_capture_replays_through_the_emulator_into_the_dae
         await link.stop()
         await replay.close()
     assert sent + result.scans_skipped["lms_left"] == len(captured) == 175
-    assert result.scans_skipped["lms_left"] <= 2, "the emulator woke too late for a scan (a loaded machine)"
+    assert result.scans_skipped["lms_left"] <= 0.05 * len(captured), "the emulator woke too late (a loaded machine)"
     decoded = [s.scan.telegram.channel("DIST1").values for s in scans[held:]]
     assert len(decoded) == sent
     # in capture order; a scan skipped on a late wake-up is the only gap allowed

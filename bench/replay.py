@@ -129,8 +129,8 @@ def main() -> int:
     args = parser.parse_args()
 
     from daemon.core import jit
-    from daemon.core.config import parse_config
     from daemon.recording.reader import DriveLog
+    from daemon.replay.config import replay_config
 
     jit.configure_cache_dir(None)
     calibration = calibration_s()
@@ -147,7 +147,9 @@ def main() -> int:
         if log.config_yaml is None:
             print(f"{path}: no configuration recorded", file=sys.stderr)
             return 2
-        config = parse_config(log.config_yaml)
+        config, notes = replay_config(log, None, [])  # a log from another machine: its DBC found here by name
+        for note in notes:
+            print(f"{path}: {note}", file=sys.stderr)
         assert log.start_ns is not None and log.end_ns is not None
         drive_s = (log.end_ns - log.start_ns) / 1e9
         size_mb = sum(f.path.stat().st_size for f in log.files) / 1e6

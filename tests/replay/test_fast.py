@@ -20,6 +20,7 @@ from daemon.cli import main
 from daemon.core.config import parse_config
 from daemon.recording.reader import DriveLog
 from daemon.replay.compare import ROUND_TRIP, compare_runs, outputs_of
+from daemon.replay.config import replay_config
 from daemon.replay.fast import FastReplay, replay_to_file
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -33,8 +34,7 @@ def sample() -> DriveLog:
 
 @pytest.fixture(scope="module")
 def sample_replay(sample: DriveLog) -> Any:
-    assert sample.config_yaml is not None
-    return FastReplay(sample, parse_config(sample.config_yaml)).run()
+    return FastReplay(sample, replay_config(sample, None, [])[0]).run()
 
 
 def test_the_shipped_sample_reads_and_replays_to_its_recorded_decisions(sample: DriveLog, sample_replay: Any) -> None:
@@ -126,8 +126,8 @@ def test_compare_reports_missing_and_extra_decisions_and_warning_changes() -> No
 
 
 def test_a_window_replays_only_its_part(sample: DriveLog) -> None:
-    assert sample.config_yaml is not None and sample.start_ns is not None
-    config = parse_config(sample.config_yaml)
+    assert sample.start_ns is not None
+    config = replay_config(sample, None, [])[0]  # the recording machine's DBC path is found here by name
     part = FastReplay(sample, config, start_s=2.0, end_s=4.0).run()
     stamps = [t for k, t, _ in part.outputs if k == "decision"]
     assert stamps and all(sample.start_ns + 2e9 <= t < sample.start_ns + 4e9 for t in stamps)

@@ -40,7 +40,7 @@ endif
 # time); with PYTEST_ARGS it is one plain pytest. Both run under -X faulthandler (and PYTHONFAULTHANDLER for the
 # processes tests start): a native crash, even at exit, prints every thread's Python stack.
 test: $(STAMP)
-	$(BIN)/ruff check daemon drivers planner sim fuzz
+	$(BIN)/ruff check .
 	$(BIN)/mypy
 	$(BIN)/lint-imports
 	$(BIN)/python tests/run_lanes.py $(PYTEST_ARGS)

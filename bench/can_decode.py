@@ -16,6 +16,7 @@ frame rate, and the JSON line says `"source": "synthetic"`.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import random
 import statistics
@@ -102,10 +103,8 @@ def daemon_path(frames: list[can.Message], db) -> tuple[float, int]:  # type: ig
 def baseline(frames: list[can.Message], db) -> float:  # type: ignore[no-untyped-def]
     start = time.process_time()
     for msg in frames:
-        try:
+        with contextlib.suppress(KeyError):
             db.decode_message(msg.arbitration_id, msg.data)
-        except KeyError:
-            pass
     return time.process_time() - start
 
 
@@ -151,7 +150,8 @@ def main() -> int:
         "ratio_vs_baseline": round(cpu_all / cpu_base, 3),
         "decode_errors": errors,
         "repeats": repeats,
-        "spread_pct": round((statistics.pstdev(all_cpu) / statistics.fmean(all_cpu)) * 100.0, 1) if repeats > 1 else 0.0,
+        "spread_pct": (round(statistics.pstdev(all_cpu) / statistics.fmean(all_cpu) * 100.0, 1)
+                       if repeats > 1 else 0.0),
         "limit_pct": LIMIT_PCT,
         "within_limit": cpu_all / bus_s * 100.0 < LIMIT_PCT,
     }

@@ -76,7 +76,7 @@ class Baseline:
         self.bin_rad = bin_rad
         grid = config.fusion.grid
         self.cell = grid.cell_m
-        self.size = int(math.ceil(2 * grid.half_extent_m / grid.cell_m - 1e-9))
+        self.size = math.ceil(2 * grid.half_extent_m / grid.cell_m - 1e-9)
         self.origin = -self.size * grid.cell_m / 2
 
     def fan_bin(self, local: np.ndarray, n_bins: int) -> np.ndarray:
@@ -125,7 +125,7 @@ class Baseline:
         cloud = np.vstack(obstacles) if obstacles else np.zeros((0, 2))
         source = np.concatenate(sources) if sources else np.zeros(0, int)
         # thesis reduction: nearest per azimuth bin about the vehicle origin
-        n_bins = int(math.ceil(2 * math.pi / fusion.azimuth_bin - 1e-9))
+        n_bins = math.ceil(2 * math.pi / fusion.azimuth_bin - 1e-9)
         k = np.minimum(((np.arctan2(cloud[:, 1], cloud[:, 0]) + math.pi) / fusion.azimuth_bin).astype(int), n_bins - 1)
         d2 = (cloud ** 2).sum(axis=1)
         order = np.lexsort((d2, k))
@@ -139,7 +139,7 @@ class Baseline:
         for index, origin in origins.items():
             rel = ray_xy[ray_s == index] - origin
             heading = headings[index]
-            nb = int(math.ceil(2 * math.pi / self.bin_rad - 1e-9))
+            nb = math.ceil(2 * math.pi / self.bin_rad - 1e-9)
             rot = np.array([[math.cos(-heading), -math.sin(-heading)], [math.sin(-heading), math.cos(-heading)]])
             local = rel @ rot.T
             kb = self.fan_bin(local, nb)
@@ -266,7 +266,7 @@ def main() -> int:
         scans, plan_ns = inputs[i % len(inputs)]
         space = builder.build(fuser.fuse(scans, plan_ns, motion))
         t0 = time.perf_counter_ns()
-        space.polygon
+        _ = space.polygon  # built lazily: this is what is timed
         t1 = time.perf_counter_ns()
         message = space.grid.to_bytes()
         t2 = time.perf_counter_ns()

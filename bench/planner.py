@@ -25,8 +25,8 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import sys
 import os
+import sys
 import time
 from collections import Counter
 from pathlib import Path

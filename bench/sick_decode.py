@@ -18,6 +18,7 @@ Inputs are the real captures in ../shared/data/sick where present, else syntheti
 from __future__ import annotations
 
 import argparse
+import contextlib
 import functools
 import json
 import math
@@ -126,10 +127,8 @@ def main() -> int:
     args = parser.parse_args()
     seconds = 0.3 if args.quick else 2.0
     if hasattr(os, "sched_setaffinity"):
-        try:
+        with contextlib.suppress(OSError):
             os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[-1]})
-        except OSError:
-            pass
 
     colaa, colab, source = lms_payloads()
     results: dict[str, Any] = {"bench": "sick_decode", "source": source}

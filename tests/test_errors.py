@@ -9,10 +9,10 @@ import pkgutil
 import pytest
 
 from daemon.core.errors import Atlascar2Error
-from drivers.obd2.errors import CanDriverError
-from drivers.sick.errors import DecodeError, LinkClosed, LinkError, LinkTimeout, ProtocolError, SickError
 from daemon.recording.errors import RecordingError
 from daemon.replay.errors import ReplayError
+from drivers.obd2.errors import CanDriverError
+from drivers.sick.errors import DecodeError, LinkClosed, LinkError, LinkTimeout, ProtocolError, SickError
 from planner.errors import PlannerError
 
 BASES = {"drivers.sick": SickError, "drivers.obd2": CanDriverError, "planner": PlannerError,

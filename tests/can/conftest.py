@@ -8,10 +8,10 @@ from collections.abc import Callable, Iterator, Sequence
 from contextlib import AbstractContextManager, contextmanager
 from functools import partial
 
+import can
 import pytest
 from cantools.database.can import Database
 
-import can
 from daemon.core.config.schema import Can, Obd
 from drivers.obd2.dbc import load_dbc
 from drivers.obd2.emulator import EcuConfig, EcuEmulator

@@ -9,9 +9,9 @@ import sys
 from collections.abc import Callable
 from pathlib import Path
 
+import can
 import pytest
 
-import can
 from daemon.core.clock import NS_PER_S
 from drivers.obd2.dbc import load_dbc
 from drivers.obd2.emulator import ImievBroadcaster
@@ -60,7 +60,8 @@ def made_up_log(seconds: float, motion: MotionSample, jitter_ns: int = 0) -> lis
     frames = []
     for step, t_ns in enumerate(range(0, int(seconds * NS_PER_S), 1_000_000)):
         for msg in broadcaster.due(t_ns):
-            msg.timestamp = 1_700_000_000 + (t_ns + (step * 7919 % (2 * jitter_ns + 1) - jitter_ns if jitter_ns else 0)) / NS_PER_S
+            offset_ns = step * 7919 % (2 * jitter_ns + 1) - jitter_ns if jitter_ns else 0
+            msg.timestamp = 1_700_000_000 + (t_ns + offset_ns) / NS_PER_S
             frames.append(msg)
         if step % 5 == 0:
             frames.append(can.Message(arbitration_id=0x6E1, data=bytes(8), is_extended_id=False,

@@ -62,7 +62,8 @@ def test_steering_wheel_angle_sign_and_scale(degrees: float, raw: int) -> None:
     assert signals[dbc.STEERING_RATE] == pytest.approx(rate, abs=0.25)
 
 
-@pytest.mark.parametrize(("kmh", "raw"), [(0.0, 0), (50.0, 6400), (0.0078125, 1), (130.5, 16704), (511.9921875, 0xFFFF)])
+@pytest.mark.parametrize(("kmh", "raw"),
+                         [(0.0, 0), (50.0, 6400), (0.0078125, 1), (130.5, 16704), (511.9921875, 0xFFFF)])
 def test_fine_speed_scale(kmh: float, raw: int) -> None:
     data = ENC.encode(0x215, {dbc.SPEED_FINE: kmh})
     assert data[0] << 8 | data[1] == raw
@@ -111,6 +112,7 @@ def test_encode_decode_round_trip(angle_half_deg: int, rate_half_deg: int, count
     angle = angle_half_deg * 0.5 - 2048.0
     rate = rate_half_deg * 0.5 - 2048.0
     signals = decode(0x236, ENC.encode(0x236, {dbc.STEERING_ANGLE: angle, dbc.STEERING_RATE: rate}, counter=counter))
-    assert (signals[dbc.STEERING_ANGLE], signals[dbc.STEERING_RATE], signals[dbc.STEERING_COUNTER]) == (angle, rate, counter)
+    got = (signals[dbc.STEERING_ANGLE], signals[dbc.STEERING_RATE], signals[dbc.STEERING_COUNTER])
+    assert got == (angle, rate, counter)
     kmh = kmh_raw / 128.0
     assert math.isclose(decode(0x215, ENC.encode(0x215, {dbc.SPEED_FINE: kmh}))[dbc.SPEED_FINE], kmh)

@@ -19,10 +19,10 @@ import sys
 from collections.abc import Awaitable, Callable, Iterator
 from contextlib import contextmanager
 
-import pytest
-from calibration import machine_slowdown
-
 import can
+import pytest
+
+from calibration import machine_slowdown
 from daemon.core.config.schema import Can, Freshness, Obd, Vehicle
 from drivers.obd2.bus import open_bus
 from drivers.obd2.client import ObdState
@@ -115,7 +115,8 @@ def test_obd_only_car_gives_obd_speed_over_vcan(vcan_channel: str, wait_until: C
 
     async def run() -> object:
         async with CanDriver(cfg, Vehicle(), FRESHNESS) as driver:
-            await wait_until(lambda: driver.state().speed.available, STATE_TIMEOUT_S, lambda: f"{driver.state()}; {driver.status()}")
+            await wait_until(lambda: driver.state().speed.available, STATE_TIMEOUT_S,
+                             lambda: f"{driver.state()}; {driver.status()}")
             return driver.state()
 
     with emulator(vcan_channel, "--no-broadcast", "--speed-kmh", "72", "--ecus", "0x7E8", "0x7E9"):

@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 import itertools
+import re
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from pathlib import Path
 
+import can
 import pytest
 
-import can
 from drivers.obd2.logs import FORMATS, CanLogError, LogRecorder, read_log, write_log
 
 FRAMES = [can.Message(arbitration_id=i, data=bytes([i & 0xFF] * (i % 9)), is_extended_id=False,
@@ -33,23 +34,27 @@ def test_the_real_capture_survives_a_format_round_trip(tmp_path: Path, shared_da
     frames = list(itertools.islice(read_log(shared_data("can/imiev_parked_candump.log")), 2000))
     path = tmp_path / "capture.blf"
     write_log(path, frames)
-    assert [(m.arbitration_id, bytes(m.data)) for m in read_log(path)] == [(m.arbitration_id, bytes(m.data)) for m in frames]
+    def pairs(messages: Iterable[can.Message]) -> list[tuple[int, bytes]]:
+        return [(m.arbitration_id, bytes(m.data)) for m in messages]
+
+    assert pairs(read_log(path)) == pairs(frames)
 
 
 def test_unsupported_missing_and_broken_files(tmp_path: Path) -> None:
-    with pytest.raises(CanLogError, match="unsupported CAN log format '.pcap'"):
+    with pytest.raises(CanLogError, match=re.escape("unsupported CAN log format '.pcap'")):
         list(read_log(tmp_path / "x.pcap"))
     with pytest.raises(CanLogError, match="no such CAN log"):
         list(read_log(tmp_path / "x.log"))
     garbage = tmp_path / "garbage.blf"
     garbage.write_bytes(b"\x00\xffnot a blf file" * 10)
-    with pytest.raises(CanLogError, match="garbage.blf"):
+    with pytest.raises(CanLogError, match=re.escape("garbage.blf")):
         list(read_log(garbage))
 
 
 def test_a_recorder_on_a_notifier_writes_the_bus(tmp_path: Path) -> None:
     path = tmp_path / "recorded.log"
-    with can.Bus(interface="virtual", channel="logs-test") as rx, can.Bus(interface="virtual", channel="logs-test") as tx:
+    with can.Bus(interface="virtual", channel="logs-test") as rx, \
+            can.Bus(interface="virtual", channel="logs-test") as tx:
         recorder = LogRecorder(path)
         notifier = can.Notifier(rx, [recorder], timeout=0.05)
         for msg in FRAMES:

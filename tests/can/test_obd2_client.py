@@ -4,14 +4,15 @@ from __future__ import annotations
 
 import asyncio
 import math
+import re
 import time
 from collections.abc import Awaitable, Callable
 from contextlib import AbstractContextManager
 
+import can
 import pytest
 from cantools.database.can import Database
 
-import can
 from daemon.core.clock import SystemClock
 from daemon.core.config.schema import Can, Freshness, Obd, Vehicle
 from drivers.obd2.client import ObdClient, ObdState
@@ -116,7 +117,7 @@ async def test_no_answer_is_a_timeout_not_a_crash(emulated_car: Callable[..., Ab
     with emulated_car(channel, ecus=[EcuConfig(silent=True)], broadcast=False):
         async with ClientOnBus(channel, timeout_s=0.1) as client:
             started = time.monotonic()
-            with pytest.raises(ObdTimeout, match="no answer to service 01 PID 0x0D on 0x7DF within 0.1 s"):
+            with pytest.raises(ObdTimeout, match=re.escape("no answer to service 01 PID 0x0D on 0x7DF within 0.1 s")):
                 await client.request(["vehicle_speed"])
             assert time.monotonic() - started >= 0.1
             assert client.status.timeouts == 1 and client.status.requests == 1
@@ -225,7 +226,8 @@ async def test_garbage_and_wrong_lengths_are_counted_and_polling_goes_on(
         emulated_car: Callable[..., AbstractContextManager[EcuEmulator]], motion: Callable[..., MotionSource],
         new_channel: Callable[[], str], wait_until: Callable[..., Awaitable[float]]) -> None:
     channel = new_channel()
-    garbage = [bytes.fromhex(h) for h in ("", "FF", "0841", "1005410D", "F0F0F0F0F0F0F0F0", "03410D", "02410D", "037F01")]
+    garbage = [bytes.fromhex(h)
+               for h in ("", "FF", "0841", "1005410D", "F0F0F0F0F0F0F0F0", "03410D", "02410D", "037F01")]
     with emulated_car(channel, broadcast=False, source=motion(speed_kmh=36.0)), driver_bus(channel) as bus, \
             can.Bus(interface="virtual", channel=channel) as noise:
         async with CanDriver(can_config(channel), Vehicle(), Freshness(), bus=bus, db=dbc) as driver:

@@ -120,7 +120,7 @@ def test_requests_and_answers_round_trip(pids: list[int], physical: int | None, 
     if len(payload) <= 7:
         payload = codec.decode_frame(0x7E8, codec.single_frame(0x7E8, payload).data).payload  # type: ignore[union-attr]
     else:
-        first, rest = codec.segment(payload)
+        first, _rest = codec.segment(payload)
         assert codec.decode_frame(0x7E8, first) == codec.FirstFrame(0x7E8, len(payload))
     response = codec.parse_payload(0x7E8, payload)
     assert isinstance(response, PositiveResponse) and response.data == dict(answer)

@@ -6,10 +6,10 @@ import math
 from collections.abc import Callable
 from pathlib import Path
 
+import can
 import pytest
 from cantools.database.can import Database
 
-import can
 from daemon.core.config.schema import Freshness, Vehicle
 from drivers.obd2 import codec
 from drivers.obd2.broadcast import BroadcastDecoder
@@ -70,7 +70,8 @@ def test_simulated_motion_drives_and_stops(motion: Callable[..., MotionSource]) 
     motion = SimulatedMotion()
     assert motion.sample(0.0).speed_mps == 0.0
     assert motion.sample(15.0).speed_mps == pytest.approx(8.0) and motion.sample(15.0).gear is Gear.D
-    assert max(abs(motion.sample(t / 10).steering_wheel_rad) for t in range(400)) == pytest.approx(math.pi / 2, rel=0.01)
+    peak = max(abs(motion.sample(t / 10).steering_wheel_rad) for t in range(400))
+    assert peak == pytest.approx(math.pi / 2, rel=0.01)
     assert motion.sample(39.0).speed_mps == 0.0 and motion.sample(39.0).gear is Gear.P
 
 
@@ -95,7 +96,8 @@ def test_functional_and_physical_requests() -> None:
     assert bitmaps == [(0x7E8, bytes.fromhex("0641000008000000")), (0x7EA, bytes.fromhex("0641000800000000"))]
     assert answers(responder.on_frame(request(0x7DF, 0x0D, service=0x09), 0, SAMPLE)) == [
         (0x7E8, bytes.fromhex("037F091100000000")), (0x7EA, bytes.fromhex("037F091100000000"))]
-    assert responder.on_frame(can.Message(arbitration_id=0x7DF, data=b"\x09\x01", is_extended_id=False), 0, SAMPLE) == []
+    short = can.Message(arbitration_id=0x7DF, data=b"\x09\x01", is_extended_id=False)
+    assert responder.on_frame(short, 0, SAMPLE) == []
     assert responder.malformed == 1
 
 

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
+import can
 import pytest
 
-import can
 from drivers.obd2.errors import ListenOnlyError, RateLimitExceeded, TransmitRefused
 from drivers.obd2.guard import GuardedBus, TransmitPolicy
 

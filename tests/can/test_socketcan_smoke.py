@@ -12,9 +12,8 @@ import struct
 import subprocess
 import sys
 
-import pytest
-
 import can
+import pytest
 
 pytestmark = pytest.mark.vcan
 

@@ -3,20 +3,41 @@ garbage and oversize elements (one typed error each, resync at the next '<'), a 
 
 from __future__ import annotations
 
+import can
 import pytest
+from can.interfaces.socketcand.socketcand import (
+    convert_ascii_message_to_can_message,
+    convert_can_message_to_ascii_message,
+)
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-import can
-from can.interfaces.socketcand.socketcand import (convert_ascii_message_to_can_message,
-                                                  convert_can_message_to_ascii_message)
 from drivers.obd2.errors import SocketcandFramingError, SocketcandProtocolError, SocketcandSyntaxError
 from drivers.obd2.socketcand.convert import element_for, from_message, to_message
 from drivers.obd2.socketcand.framing import MAX_ELEMENT, ElementReader
-from drivers.obd2.socketcand.messages import (FD_LENGTHS, BusError, CanFrame, ClientCommand, Echo, ErrorText, Hi,
-                                              Mode, Ok, Open, OtherElement, Received, Send, ServerMessage,
-                                              StreamDecoder, SwitchMode, client_decoder, encode, parse_client,
-                                              parse_server, server_decoder)
+from drivers.obd2.socketcand.messages import (
+    FD_LENGTHS,
+    BusError,
+    CanFrame,
+    ClientCommand,
+    Echo,
+    ErrorText,
+    Hi,
+    Mode,
+    Ok,
+    Open,
+    OtherElement,
+    Received,
+    Send,
+    ServerMessage,
+    StreamDecoder,
+    SwitchMode,
+    client_decoder,
+    encode,
+    parse_client,
+    parse_server,
+    server_decoder,
+)
 
 
 # -------------------------------------------------------------------------------------------------- examples

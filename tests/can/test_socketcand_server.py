@@ -14,10 +14,10 @@ import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 
-import pytest
-from calibration import machine_slowdown
-
 import can
+import pytest
+
+from calibration import machine_slowdown
 from drivers.obd2.errors import SocketcandError
 from drivers.obd2.socketcand.messages import Echo, ErrorText, Hi, server_decoder
 from drivers.obd2.socketcand.probe import check_server

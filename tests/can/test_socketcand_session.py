@@ -3,8 +3,15 @@
 from __future__ import annotations
 
 from drivers.obd2.socketcand.messages import CanFrame
-from drivers.obd2.socketcand.session import (Close, Rejected, Reply, ServerSession, SessionState, StartStreaming,
-                                             Transmit)
+from drivers.obd2.socketcand.session import (
+    Close,
+    Rejected,
+    Reply,
+    ServerSession,
+    SessionState,
+    StartStreaming,
+    Transmit,
+)
 
 
 def _raw_session() -> ServerSession:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
+import pydantic
 import pytest
 
 from daemon.core.config import AppConfig, dump_config, load_config, parse_config
@@ -58,7 +59,7 @@ def test_explicit_steering_angles_override_step() -> None:
 
 def test_objects_are_immutable() -> None:
     config = parse_config("")
-    with pytest.raises(Exception):
+    with pytest.raises(pydantic.ValidationError):
         config.vehicle.wheelbase_m = 3.0  # type: ignore[misc]
 
 

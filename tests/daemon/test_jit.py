@@ -41,7 +41,7 @@ def fingerprint_dirs(base: Path, names: list[str], start_mtime: float = 1_000_00
 def test_cache_lives_under_a_source_fingerprint_and_is_marked_used(tmp_path: Path) -> None:
     chosen = jit.configure_cache_dir(tmp_path)
     assert chosen == tmp_path / f"src-{jit.source_fingerprint()}" and chosen.is_dir()
-    assert numba.config.CACHE_DIR == str(chosen)
+    assert str(chosen) == numba.config.CACHE_DIR
     assert time.time() - chosen.stat().st_mtime < 60
 
 

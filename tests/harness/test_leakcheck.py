@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
 from pathlib import Path
@@ -37,15 +38,14 @@ def test_leaves_a_process():
     try:
         assert result.ret == pytest.ExitCode.TESTS_FAILED
         result.stdout.fnmatch_lines(["*leak check failed*",
-                                     "*child process * (sleep 60), first seen after test_inner.py::test_leaves_a_process",
+                                     "*child process * (sleep 60), first seen after "
+                                     "test_inner.py::test_leaves_a_process",
                                      "*thread 'forgotten-worker'*first seen after test_inner.py::test_leaves_a_thread"])
         result.assert_outcomes(passed=3)  # the tests themselves passed: only the session fails
     finally:
         if pid_file.exists():
-            try:
+            with contextlib.suppress(ProcessLookupError):
                 os.kill(int(pid_file.read_text()), signal.SIGKILL)
-            except ProcessLookupError:
-                pass
 
 
 def test_what_stops_in_time_is_not_a_leak(pytester: pytest.Pytester) -> None:

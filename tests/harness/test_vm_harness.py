@@ -7,6 +7,7 @@ import io
 import json
 import lzma
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -213,7 +214,7 @@ def test_a_module_that_will_not_load_names_the_failed_step(tmp_path: Path) -> No
         (modules / relative).parent.mkdir(parents=True, exist_ok=True)
         (modules / relative).write_bytes(data)
     (modules / "modules.dep").write_text(dep)
-    with pytest.raises(VmError, match="failed to set up: insmod vcan.ko"):
+    with pytest.raises(VmError, match=re.escape("failed to set up: insmod vcan.ko")):
         run_in_vm(["true"], timeout_s=300, kernel=Kernel(real.version, real.image, modules))
 
 

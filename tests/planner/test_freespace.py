@@ -177,7 +177,7 @@ def test_low_obstacle_seen_by_one_sensor_is_outside_every_fan() -> None:
 
 
 def test_unused_sensor_has_an_empty_fan_and_no_scans_give_an_empty_polygon() -> None:
-    cloud, space = build(config(), lms([5.0, 5.0, 5.0], [-1.0, 0.0, 1.0]))
+    _cloud, space = build(config(), lms([5.0, 5.0, 5.0], [-1.0, 0.0, 1.0]))
     assert space.fans[space.sensors.index("ldmrs")].shape == (0, 2)
     _, empty = build(config())
     assert empty.polygon.is_empty and not empty.contains_xy(5.0, 0.0)
@@ -222,7 +222,7 @@ def test_another_sensors_obstacle_does_not_turn_a_no_echo_bin_free() -> None:
     angles = np.arange(-90.0, 90.5, 0.5)
     ranges = np.where(np.abs(angles) < 10.0, 0.0, 6.0)
     wall = np.column_stack([np.full(41, 10.0), np.linspace(-1.0, 1.0, 41), np.zeros(41)])
-    cloud, space = build(config(azimuth_bin_deg=0.6), lms(ranges, angles),
+    _cloud, space = build(config(azimuth_bin_deg=0.6), lms(ranges, angles),
                          PointScan("ldmrs", wall, np.zeros(41, np.uint8), np.ones(41, bool), 0))
     lms_fan = shapely.Polygon(space.fans[space.sensors.index("lms")])
     assert not lms_fan.contains(shapely.Point(LMS_XY[0] + 5.0, LMS_XY[1]))

@@ -103,7 +103,7 @@ def test_chosen_hypothesis_avoids_a_wall_ahead(mode: str) -> None:
 def test_all_blocked_reports_no_free_path() -> None:
     ring = 4.0 * np.column_stack([np.cos(np.linspace(0, 2 * math.pi, 720)), np.sin(np.linspace(0, 2 * math.pi, 720))])
     planner = ArcPlanner(Planner(), VEHICLE)
-    result = planner.plan(ring + [1.4, 0.0], 6.0)
+    result = planner.plan(ring + np.array([1.4, 0.0]), 6.0)
     assert result.chosen_index is None and not result.free
     assert result.advised_speed_mps == 0.0 and result.advised_road_wheel_angle is None
     assert result.reason.startswith("no free path: all 27 hypotheses collide")

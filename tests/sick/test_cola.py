@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import subprocess
 import sys
 
@@ -214,10 +215,8 @@ def test_any_garbage_between_telegrams_never_hides_them(messages: list[T.Telegra
     for i in range(0, len(stream), 7):
         framer.feed(stream[i:i + 7])
         for f in drain(framer)[0]:
-            try:
+            with contextlib.suppress(ProtocolError):
                 decoded.append(T.decode_telegram(f.payload, framing))  # type: ignore[arg-type]
-            except ProtocolError:
-                pass
     it = iter(decoded)
     assert all(any(m == d for d in it) for m in messages), (messages, decoded)
 
@@ -268,10 +267,8 @@ def test_malformed_known_telegrams_are_decode_errors(payload: bytes, framing: st
 @settings(max_examples=400, deadline=None)
 @given(st.binary(max_size=200), st.sampled_from(FRAMINGS))
 def test_random_payloads_only_raise_the_codecs_error(payload: bytes, framing: str) -> None:
-    try:
+    with contextlib.suppress(ProtocolError):
         T.decode_telegram(payload, framing)  # type: ignore[arg-type]
-    except ProtocolError:
-        pass
 
 
 @settings(max_examples=300, deadline=None)
@@ -285,10 +282,8 @@ def test_mutated_telegrams_only_raise_the_codecs_error(message: T.Telegram, fram
         else:
             cut = data.draw(st.integers(0, len(payload)))
             payload = payload[:cut] + data.draw(st.binary(max_size=4)) + payload[cut:]
-    try:
+    with contextlib.suppress(ProtocolError):
         T.decode_telegram(bytes(payload), framing)  # type: ignore[arg-type]
-    except ProtocolError:
-        pass
 
 
 @settings(max_examples=200, deadline=None)
@@ -298,10 +293,8 @@ def test_random_streams_only_raise_framing_errors_and_settle(stream: bytes, fram
     framer.feed(stream)
     frames, _ = drain(framer)
     for f in frames:
-        try:
+        with contextlib.suppress(ProtocolError):
             T.decode_telegram(f.payload, framing)  # type: ignore[arg-type]
-        except ProtocolError:
-            pass
 
 
 @settings(max_examples=150, deadline=None)

@@ -75,5 +75,6 @@ def test_every_telegram_comes_out_however_the_stream_is_split(cuts: list[int]) -
         framer.feed(stream[start:start + size])
         start += size
         names += [m.telegram_name for _, m in decoded_frames(
-            framer, lambda f: T.decode_telegram(f.payload, "cola-b"), lambda exc, frame: names.append("error"))]
+            framer, lambda f: T.decode_telegram(f.payload, "cola-b"),
+            lambda exc, frame, names=names: names.append("error"))]
     assert names == ["Var0", "Var1", "Var2"]

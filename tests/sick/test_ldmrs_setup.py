@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import re
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 from typing import Any
@@ -92,7 +93,7 @@ async def test_a_device_with_ignore_near_range_on_shows_near_obstacles_once_swit
                              parameters={L.PARAM_IGNORE_NEAR_RANGE: 1, L.PARAM_RANGE_REDUCTION: 1})
     before = L.decode_scan(emulator._apply_settings(SyntheticScans().next_scan(0) or b""))
     assert before.point_count and before.range_m.min() > 15.0  # the box at 4 m and the wall at 12 m are gone
-    async with running(stepped_clock, emulator) as (client, record):
+    async with running(stepped_clock, emulator) as (_client, record):
         await stepped_clock.run_until(lambda: len(record.scans) >= 2, 5.0, "scans")
         assert emulator.memory[L.PARAM_IGNORE_NEAR_RANGE] == 0
         near = record.scans[-1].scan
@@ -211,7 +212,7 @@ async def test_flexres_sectors_are_written_outside_flexres_mode_then_flexres_set
 
 async def test_a_focused_resolution_from_25_hz_lowers_the_rate_first(stepped_clock: Any) -> None:
     emulator = LdmrsEmulator(SyntheticScans(), clock=stepped_clock.clock, parameters={L.PARAM_SCAN_FREQUENCY: 6400})
-    async with running(stepped_clock, emulator, setup=LdmrsSetup(resolution="focused")) as (client, record):
+    async with running(stepped_clock, emulator, setup=LdmrsSetup(resolution="focused")) as (_client, record):
         await stepped_clock.run_until(lambda: len(record.scans) >= 1, 5.0, "scans")
     assert emulator.memory[L.PARAM_SCAN_FREQUENCY] == 3200  # no rate configured: 12.5 Hz, which focused needs
     assert emulator.memory[L.PARAM_ANGULAR_RESOLUTION] == L.RESOLUTION_FOCUSED
@@ -224,7 +225,7 @@ async def test_scan_angles_are_written_in_an_order_the_device_accepts(stepped_cl
                              parameters={L.PARAM_START_ANGLE: L.int16_parameter(stored[0]),
                                          L.PARAM_END_ANGLE: L.int16_parameter(stored[1])})
     setup = LdmrsSetup(start_angle_rad=math.radians(wanted[0] / 32), end_angle_rad=math.radians(wanted[1] / 32))
-    async with running(stepped_clock, emulator, setup=setup) as (client, record):
+    async with running(stepped_clock, emulator, setup=setup) as (_client, record):
         await stepped_clock.run_until(lambda: len(record.scans) >= 1, 5.0, "scans")
         assert emulator.memory.field_ticks() == wanted  # each write kept start above end, or it was refused
         ticks = record.scans[-1].scan.angle_ticks
@@ -248,7 +249,7 @@ async def test_device_time_is_set_only_when_configured(stepped_clock: Any) -> No
 async def test_save_to_device_keeps_the_settings_over_a_power_cycle(stepped_clock: Any) -> None:
     for save in (False, True):
         emulator = LdmrsEmulator(SyntheticScans(), clock=stepped_clock.clock, parameters={L.PARAM_IGNORE_NEAR_RANGE: 1})
-        async with running(stepped_clock, emulator, setup=LdmrsSetup(save_to_device=save)) as (client, record):
+        async with running(stepped_clock, emulator, setup=LdmrsSetup(save_to_device=save)) as (_client, record):
             await stepped_clock.run_until(lambda: len(record.scans) >= 1, 5.0, "scans")
             assert any(isinstance(c, L.SaveConfig) for c in emulator.commands_received) is save
         emulator.power_cycle()
@@ -317,7 +318,7 @@ async def test_health_carries_identity_and_settings(stepped_clock: Any) -> None:
 
 
 def test_setup_refuses_what_the_device_cannot_run() -> None:
-    with pytest.raises(ValueError, match="focused resolution runs at 12.5 Hz only, not at 25 Hz"):
+    with pytest.raises(ValueError, match=re.escape("focused resolution runs at 12.5 Hz only, not at 25 Hz")):
         LdmrsSetup(scan_frequency_hz=25.0, resolution="focused")
     with pytest.raises(ValueError, match="must be above the end angle"):
         LdmrsSetup(start_angle_rad=math.radians(-10.0), end_angle_rad=math.radians(10.0))

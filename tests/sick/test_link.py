@@ -84,7 +84,8 @@ async def test_refused_connections_back_off_exponentially_capped_at_one_second(
     delays = []
     try:
         for attempt in range(1, 8):
-            await wait_until(lambda n=attempt: sum(s.state is LinkState.ERROR for s in states) >= n, 5.0, f"failure {attempt}")
+            await wait_until(lambda n=attempt: sum(s.state is LinkState.ERROR for s in states) >= n, 5.0,
+                             f"failure {attempt}")
             await wait_until(lambda: clock.next_deadline_ns() is not None, 5.0, "the backoff sleep")
             deadline = clock.next_deadline_ns()
             assert deadline is not None

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import math
 from collections.abc import Callable
 from pathlib import Path
@@ -222,10 +223,8 @@ def test_mutated_scans_only_raise_the_codecs_error(framing: str, data: st.DataOb
             del payload[i:i + data.draw(st.integers(1, 8))]
         else:
             payload[i:i] = data.draw(st.binary(min_size=1, max_size=8))
-    try:
+    with contextlib.suppress(ProtocolError):
         decode_telegram(bytes(payload), framing)  # type: ignore[arg-type]
-    except ProtocolError:
-        pass
 
 
 @settings(max_examples=100, deadline=None)

@@ -161,7 +161,7 @@ async def test_a_filter_wanted_on_that_the_device_lacks_is_refused(stepped_clock
 async def test_filters_are_switched_on_when_configured(stepped_clock: Any) -> None:
     emulator = LmsEmulator(SyntheticScans(), clock=stepped_clock.clock)
     setup = LmsSetup(mean_filter_scans=5, particle_filter=True, fog_filter=True)
-    async with running(stepped_clock.clock, emulator, setup=setup) as (client, record):
+    async with running(stepped_clock.clock, emulator, setup=setup) as (_client, record):
         await stepped_clock.run_until(lambda: len(record.scans) >= 1, 5.0, "scans")
     assert emulator.mean_filter == T.MeanFilter(1, 5, 0)
     assert emulator.particle_filter == T.ParticleFilter(1, 500) and emulator.fog_filter == T.FogFilter(1)

@@ -49,9 +49,8 @@ from daemon.replay.timeline import Window
 from daemon.runtime.messages import Message, encode
 from daemon.runtime.navigator import Navigator, Outputs
 from daemon.runtime.schedule import CycleTimer
-from drivers.obd2.errors import ObdFrameError
 from drivers.obd2.guard import RESPONSE_IDS
-from drivers.obd2.replay import recorded_obd_speed
+from drivers.obd2.replay import track_recorded_obd
 from drivers.obd2.state import VehicleState, VehicleStateTracker
 from drivers.sick.drain import pending_frames
 from drivers.sick.ldmrs.framing import DATA_TYPE_REPLY, LdmrsFramer
@@ -159,14 +158,9 @@ class _RecordedVehicle:
             return
         self.frames += 1
         self.listener.on_message_received(msg)
-        if self.obd and msg.arbitration_id in RESPONSE_IDS and not (msg.is_error_frame or msg.is_remote_frame):
-            try:
-                speed = recorded_obd_speed(msg)
-            except ObdFrameError:
-                self.obd_errors += 1
-                return
-            if speed is not None:
-                self.tracker.on_obd_speed(speed, self.clock.monotonic_ns())
+        answer = self.obd and msg.arbitration_id in RESPONSE_IDS and not (msg.is_error_frame or msg.is_remote_frame)
+        if answer and not track_recorded_obd(msg, self.tracker, self.clock.monotonic_ns()):
+            self.obd_errors += 1
 
     def state(self) -> VehicleState:
         return self.tracker.snapshot(self.clock.monotonic_ns())

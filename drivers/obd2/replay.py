@@ -118,16 +118,23 @@ class LogDecoder:
             self.listener.on_message_received(msg)
 
     def _recorded_obd(self, msg: can.Message) -> None:
-        try:
-            speed = recorded_obd_speed(msg)
-        except ObdFrameError:
+        if not track_recorded_obd(msg, self.tracker, self.clock.monotonic_ns()):
             self.obd_errors += 1
-            return
-        if speed is not None:
-            self.tracker.on_obd_speed(speed, self.clock.monotonic_ns())
 
     def snapshot(self) -> VehicleState:
         return self.tracker.snapshot(self.clock.monotonic_ns())
+
+
+def track_recorded_obd(msg: can.Message, tracker: VehicleStateTracker, now_ns: int) -> bool:
+    """Give `tracker` the speed of a recorded OBD-II answer frame, if it holds one; False when the frame does
+    not decode (the caller counts it)."""
+    try:
+        speed = recorded_obd_speed(msg)
+    except ObdFrameError:
+        return False
+    if speed is not None:
+        tracker.on_obd_speed(speed, now_ns)
+    return True
 
 
 def recorded_obd_speed(msg: can.Message) -> float | None:

@@ -46,6 +46,8 @@ import yaml
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from machine import calibration_s  # noqa: E402  # bench/machine.py
+
 SCAN_BYTES = 1000  # a streamed scan telegram is several kB; start-up replies are tens of bytes
 TICKS = os.sysconf("SC_CLK_TCK")
 
@@ -224,21 +226,6 @@ def thread_ticks(pid: int) -> dict[str, int]:
         except OSError:
             continue
     return out
-
-
-_CALIBRATION = "total = 0\nfor i in range(10_000_000):\n    total += i\n"
-"""`.ci/run`'s calibration loop, run as it runs there: at module level (global names)."""
-
-
-def calibration_s() -> float:
-    """The machine's speed: the best of three timings of `.ci/run`'s 1e7 pure-Python additions."""
-    code = compile(_CALIBRATION, "<calibration>", "exec")
-    best = float("inf")
-    for _ in range(3):
-        start = time.perf_counter()
-        exec(code, {})
-        best = min(best, time.perf_counter() - start)
-    return best
 
 
 def spawn(*args: str) -> subprocess.Popen[str]:

@@ -27,6 +27,7 @@ sys.path.insert(0, str(ROOT))
 
 import can  # noqa: E402
 import numpy as np  # noqa: E402
+from machine import calibration_s  # noqa: E402  # bench/machine.py
 
 from daemon.recording.format import LidarChannel  # noqa: E402
 from daemon.recording.recorder import Recorder  # noqa: E402
@@ -36,17 +37,6 @@ TICK_S = 0.002
 STREAMS = [("lms_left", 0.02, 1191), ("lms_right", 0.02, 1191), ("ldmrs", 0.08, 7444)]
 CAN_PERIOD_S = 1 / 1625
 DECISION_PERIOD_S = 0.02
-
-
-def _calibration_ms() -> float:
-    best = float("inf")
-    for _ in range(3):
-        start = time.perf_counter()
-        total = 0
-        for i in range(1_000_000):
-            total += i
-        best = min(best, time.perf_counter() - start)
-    return best * 1e3
 
 
 async def _run(seconds: float, record: Callable[[str, object, int], None] | None) -> dict[str, float]:
@@ -111,7 +101,7 @@ def main() -> None:
     parser.add_argument("--quick", action="store_true", help="3 s per run instead of 10")
     seconds = 3.0 if parser.parse_args().quick else 10.0
     lidars = [LidarChannel(name, "ldmrs" if name == "ldmrs" else "cola-b") for name, _, _ in STREAMS]
-    calibration = _calibration_ms()
+    calibration = calibration_s()
     with tempfile.TemporaryDirectory() as tmp:
         floor = asyncio.run(_run(seconds, None))
 
@@ -128,7 +118,8 @@ def main() -> None:
         size_mb = (Path(tmp) / "background.mcap").stat().st_size / 1e6
 
     rate = background["messages"] / seconds
-    print(f"machine: calibration loop {calibration:.0f} ms (nominal 30 ms); {seconds:.0f} s per run, "
+    print(f"machine: calibration: .ci/run's 1e7 pure-Python additions in {calibration:.2f} s (0.85 s nominal); "
+          f"{seconds:.0f} s per run, "
           f"{rate:.0f} messages/s, {size_mb / seconds:.2f} MB/s recorded (zstd)")
     for name, r in (("no recording", floor), ("Recorder (background thread)", background),
                     ("baseline: DriveLogWriter in the loop", in_loop)):
@@ -140,7 +131,7 @@ def main() -> None:
     print(f"the baseline holds the loop {ratio_max:.0f}x longer at worst and {ratio_p99:.1f}x at p99 "
           "(each chunk compressed, written and fsync'd in the loop)")
     print(json.dumps({"seconds_per_run": seconds, "messages_per_s": round(rate), "recorded_mb_per_s":
-                      round(size_mb / seconds, 3), "calibration_ms": round(calibration, 1),
+                      round(size_mb / seconds, 3), "calibration_1e7_s": round(calibration, 3),
                       "recorder": background, "in_loop_baseline": in_loop, "no_recording": floor,
                       "max_call_ratio": round(ratio_max, 1), "p99_call_ratio": round(ratio_p99, 2)}))
 

@@ -37,19 +37,9 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tests" / "data"))
 
+from machine import calibration_s  # noqa: E402  # bench/machine.py
+
 TARGET_X = 50.0
-
-
-def calibration_s() -> float:
-    """Best of three timings of 1e7 pure-Python additions."""
-    best = float("inf")
-    for _ in range(3):
-        start = time.perf_counter()
-        total = 0
-        for i in range(10_000_000):
-            total += i
-        best = min(best, time.perf_counter() - start)
-    return best
 
 
 def _replay(log: Any, config: Any) -> tuple[float, Any]:

@@ -112,6 +112,7 @@ class ArcPlanner:
         self._one_nodes = np.empty((1, nodes, 3))
         self._one_terms = np.empty((1, kernels.COLUMNS))
         self._history: deque[float] = deque(maxlen=self.config.smoothing_samples)
+        self._fixed_goal: AttractorPose | None = None
         if warm_up:
             self.warm_up()
 
@@ -183,7 +184,9 @@ class ArcPlanner:
             return self.attractor_from_route(*route)
         if self.config.attractor.mode == "route":
             raise AttractorError("attractor mode 'route' needs the previous and next route waypoints")
-        return AttractorPose.fixed(self.config.attractor)
+        if self._fixed_goal is None:  # made once: the configuration does not change under a planner
+            self._fixed_goal = AttractorPose.fixed(self.config.attractor)
+        return self._fixed_goal
 
     def _decide(self, chosen: int, min_dist: float, points: np.ndarray, segments: np.ndarray, speed: float,
                 goal: AttractorPose) -> PlanResult:

@@ -409,15 +409,20 @@ class ScanFuser:
             old = newest[i]
             if old is None or scan.stamp_ns > old.stamp_ns:
                 newest[i] = scan
-        capacity = max(1, sum(len(scan) for scan in newest if scan is not None))
+        capacity = 1
+        for scan in newest:
+            if scan is not None:
+                capacity += len(scan)
         obs_xy = np.empty((capacity, 2))
         obs_src = np.empty(capacity, dtype=np.int8)
         ray_xy = np.empty((capacity, 2))
         ray_src = np.empty(capacity, dtype=np.int8)
         ray_reason = np.empty(capacity, dtype=np.uint8)
         counts = np.zeros((n_sensors, _N_REASONS), dtype=np.int64)
-        origins = np.full((n_sensors, 2), np.nan)
-        headings = np.full(n_sensors, np.nan)
+        origins = np.empty((n_sensors, 2))  # np.full's Python wrapper costs more than these fills
+        origins.fill(np.nan)
+        headings = np.empty(n_sensors)
+        headings.fill(np.nan)
         cursor = self._cursor
         cursor[0] = cursor[1] = 0
         statuses: list[SensorStatus] = []
@@ -441,9 +446,13 @@ class ScanFuser:
                 c, s, bx, by = 1.0, 0.0, 0.0, 0.0
             else:
                 c, s, bx, by = planar_inverse(*pose_change(motion, age_ns * 1e-9))
-            params[_P_PLAN:_P_PLAN + 4] = c, s, bx, by
+            params[_P_PLAN] = c  # element writes: a slice assignment from a tuple converts it first
+            params[_P_PLAN + 1] = s
+            params[_P_PLAN + 2] = bx
+            params[_P_PLAN + 3] = by
             tx, ty, rx, ry = self._mount_xy[i]
-            origins[i] = c * tx - s * ty + bx, s * tx + c * ty + by
+            origins[i, 0] = c * tx - s * ty + bx
+            origins[i, 1] = s * tx + c * ty + by
             headings[i] = math.atan2(s * rx + c * ry, c * rx - s * ry)
             if isinstance(scan, PolarScan):
                 trig = self._trig[i]

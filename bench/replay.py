@@ -11,7 +11,7 @@ log you have. Then in one process:
    the lidar decode (each recorded read into its client, less the cycles its scans ran), the CAN receive path,
    and the rest (reading the log, timers, health, JSON);
 3. reading the log's inputs alone, with the drive-log reader and with the straightforward baseline: mcap's
-   own chunk reader (`breakup_chunk`) under the same merge.
+   own chunk reader (`breakup_chunk`, its messages then put in the reader's rows) under the same merge.
 
     .venv/bin/python bench/replay.py             # records 60 s first (about 70 s)
     .venv/bin/python bench/replay.py --quick     # 10 s
@@ -105,7 +105,7 @@ def _read_baseline(log: Any, topics: list[str]) -> tuple[float, int]:
     from daemon.recording import reader
 
     original = reader._chunk_messages
-    reader._chunk_messages = lambda chunk: breakup_chunk(chunk, validate_crc=True)  # type: ignore[assignment]
+    reader._chunk_messages = lambda chunk: reader._as_rows(breakup_chunk(chunk, validate_crc=True))
     try:
         return _read(log, topics)
     finally:

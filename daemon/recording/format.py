@@ -189,16 +189,41 @@ def encode_can(msg: can.Message) -> bytes:
     return _CAN_HEAD.pack(float(msg.timestamp or 0.0), msg.arbitration_id, flags, msg.dlc & 0xFF) + bytes(msg.data)
 
 
+_FLAG_NAMES = ("is_extended_id", "is_remote_frame", "is_error_frame", "is_fd", "bitrate_switch",
+               "error_state_indicator", "is_rx")
+_FLAG_VALUES = tuple(tuple(bool(flags & bit) for bit in (CAN_EXTENDED, CAN_REMOTE, CAN_ERROR, CAN_FD, CAN_BRS,
+                                                         CAN_ESI, CAN_RX)) for flags in range(256))
+"""The message's flag attributes (in `_FLAG_NAMES` order) for each value of the flags byte."""
+_SLOTS_SET = frozenset(("timestamp", "arbitration_id", "channel", "dlc", "data", *_FLAG_NAMES))
+_DIRECT = frozenset(getattr(can.Message, "__slots__", ())) - {"__weakref__"} == _SLOTS_SET
+"""Whether `decode_can` may fill a message's slots itself: python-can's `Message.__init__` (with check=False)
+only stores its arguments, and this python-can's Message has exactly these slots. Replay decodes tens of
+thousands of frames a second and the constructor's keyword handling is two thirds of the cost; a python-can
+with other attributes takes the constructor."""
+
+
 def decode_can(data: bytes, bus: str | None = None) -> can.Message:
     """A python-can message from the `atlascar2.can` layout; ValueError when the bytes do not fit it."""
-    if len(data) < _CAN_HEAD.size or len(data) > _CAN_HEAD.size + 64:
-        raise ValueError(f"a CAN frame record is {_CAN_HEAD.size} to {_CAN_HEAD.size + 64} bytes, not {len(data)}")
-    timestamp, arbitration_id, flags, dlc = _CAN_HEAD.unpack_from(data)
-    return can.Message(timestamp=timestamp, arbitration_id=arbitration_id, is_extended_id=bool(flags & CAN_EXTENDED),
-                       is_remote_frame=bool(flags & CAN_REMOTE), is_error_frame=bool(flags & CAN_ERROR),
-                       is_fd=bool(flags & CAN_FD), bitrate_switch=bool(flags & CAN_BRS),
-                       error_state_indicator=bool(flags & CAN_ESI), is_rx=bool(flags & CAN_RX), dlc=dlc,
-                       data=data[_CAN_HEAD.size:], channel=bus, check=False)
+    if len(data) < _CAN_HEAD_SIZE or len(data) > _CAN_HEAD_SIZE + 64:
+        raise ValueError(f"a CAN frame record is {_CAN_HEAD_SIZE} to {_CAN_HEAD_SIZE + 64} bytes, not {len(data)}")
+    timestamp, arbitration_id, flags, dlc = _unpack_can_head(data)
+    if not _DIRECT:
+        return can.Message(timestamp=timestamp, arbitration_id=arbitration_id, dlc=dlc, data=data[_CAN_HEAD_SIZE:],
+                           channel=bus, check=False, **dict(zip(_FLAG_NAMES, _FLAG_VALUES[flags], strict=True)))
+    msg = _new_message(can.Message)
+    (msg.is_extended_id, msg.is_remote_frame, msg.is_error_frame, msg.is_fd, msg.bitrate_switch,
+     msg.error_state_indicator, msg.is_rx) = _FLAG_VALUES[flags]
+    msg.timestamp = timestamp
+    msg.arbitration_id = arbitration_id
+    msg.channel = bus
+    msg.dlc = dlc
+    msg.data = bytearray() if flags & CAN_REMOTE else bytearray(data[_CAN_HEAD_SIZE:])  # as Message.__init__
+    return msg
+
+
+_CAN_HEAD_SIZE = _CAN_HEAD.size
+_unpack_can_head = _CAN_HEAD.unpack_from
+_new_message = object.__new__
 
 
 def json_bytes(payload: bytes | str | Mapping[str, Any] | list[Any]) -> bytes:

@@ -17,6 +17,7 @@ crash costs the chunk that was being filled, nothing else. `DriveLog.open(..., s
 from __future__ import annotations
 
 import bisect
+import functools
 import heapq
 import io
 import operator
@@ -24,7 +25,7 @@ import os
 import struct
 import zlib
 from collections import Counter
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO
@@ -57,6 +58,7 @@ from daemon.recording.format import (
     RECORDING_METADATA,
     CanChannel,
     CanFrame,
+    Direction,
     DriveLogMessage,
     JsonRecord,
     LidarChannel,
@@ -70,6 +72,11 @@ _FOOTER_SIZE = 9 + 20
 MAX_RECORD_BYTES = 1 << 30
 """A record longer than this is taken as damage, not allocated (the writer's chunks are a few MiB)."""
 _VALID_OPCODES = frozenset(int(op) for op in Opcode)
+_KINDS = {LIDAR_ENCODING: "lidar", CAN_ENCODING: "can", JSON_ENCODING: "json"}
+
+_Row = tuple[int, int, int, int, bytes]
+"""A message record of a chunk as the reader keeps it: channel id, sequence, log time, publish time, data (the
+fields of mcap's `Message`, without building one for each of tens of thousands of messages a second)."""
 
 
 @dataclass(frozen=True)
@@ -85,7 +92,24 @@ class ChannelInfo:
     @property
     def kind(self) -> str:
         """`lidar`, `can`, `json` or `other` (a channel this version does not know: skipped)."""
-        return {LIDAR_ENCODING: "lidar", CAN_ENCODING: "can", JSON_ENCODING: "json"}.get(self.encoding, "other")
+        return _KINDS.get(self.encoding, "other")
+
+    @functools.cached_property
+    def decode(self) -> Callable[[_Row], DriveLogMessage | None]:
+        """The drive-log message of one of this channel's rows: None for a channel this version does not know
+        (or whose metadata lacks its sensor or bus); ValueError where the bytes do not fit the layout."""
+        kind, metadata = self.kind, self.metadata
+        if kind == "lidar" and "sensor" in metadata:
+            sensor = metadata["sensor"]
+            direction: Direction = "tx" if metadata.get("direction") == "tx" else "rx"
+            return lambda row: LidarChunk(sensor, row[2], row[4], row[1], direction)
+        if kind == "can" and "bus" in metadata:
+            bus = metadata["bus"]
+            return lambda row: CanFrame(bus, row[2], decode_can(row[4], bus))
+        if kind == "json":
+            topic = self.topic
+            return lambda row: JsonRecord(topic, row[2], row[4])
+        return lambda row: None
 
     def lidar(self) -> LidarChannel:
         return LidarChannel.from_metadata(self.metadata)
@@ -228,20 +252,32 @@ class DriveLog:
                  topics: Iterable[str] | None = None) -> Iterator[DriveLogMessage]:
         """Every readable message with `start_ns <= recv_ns < end_ns` (and on `topics`), in receive-time order;
         ties keep file and chunk order. A chunk that turns out unreadable is skipped and added to `damage`."""
-        for info, record in self.records(start_ns=start_ns, end_ns=end_ns, topics=topics):
-            message = self._decode(info, record)
-            if message is not None:
+        for info, row in self._rows(start_ns, end_ns, topics):
+            try:
+                message = info.decode(row)
+            except ValueError:
+                message = None
+            if message is None:
+                self.bad_records += 1
+            else:
                 yield message
 
     def records(self, *, start_ns: int | None = None, end_ns: int | None = None,
                 topics: Iterable[str] | None = None) -> Iterator[tuple[ChannelInfo, Message]]:
         """The raw MCAP messages with their channels, in log-time order, whatever their encoding (for MCAP
         files that are not drive logs, such as a ROS 2 bag's storage)."""
+        for info, (channel_id, sequence, log_time, publish_time, data) in self._rows(start_ns, end_ns, topics):
+            yield info, Message(channel_id=channel_id, sequence=sequence, log_time=log_time,
+                                publish_time=publish_time, data=data)
+
+    def _rows(self, start_ns: int | None, end_ns: int | None,
+              topics: Iterable[str] | None) -> Iterator[tuple[ChannelInfo, _Row]]:
+        """The message rows of the wanted topics and times, merged over chunks and files in log-time order."""
         wanted = set(topics) if topics is not None else None
         refs = sorted(((c.start_ns, i, c) for i, f in enumerate(self.files) for c in f.chunks
                        if (end_ns is None or c.start_ns < end_ns) and (start_ns is None or c.end_ns >= start_ns)),
                       key=lambda item: (item[0], item[1], item[2].offset))
-        heap: list[tuple[int, int, int, int, ChannelInfo, Message]] = []
+        heap: list[tuple[int, int, int, int, ChannelInfo, _Row]] = []
         streams: dict[int, IO[bytes]] = {}
         try:
             for number, (chunk_start, index, ref) in enumerate(refs):
@@ -250,11 +286,7 @@ class DriveLog:
                     yield item[4], item[5]
                 if index not in streams:
                     streams[index] = open(self.files[index].path, "rb")  # noqa: SIM115  # closed below
-                items = [(record.log_time, index, ref.offset, position, info, record)
-                         for position, (info, record) in enumerate(self._chunk_records(index, streams[index], ref))
-                         if (start_ns is None or record.log_time >= start_ns)
-                         and (end_ns is None or record.log_time < end_ns)
-                         and (wanted is None or info.topic in wanted)]
+                items = self._chunk_items(index, streams[index], ref, start_ns, end_ns, wanted)
                 if heap:
                     for item in items:
                         heapq.heappush(heap, item)
@@ -275,7 +307,9 @@ class DriveLog:
             for stream in streams.values():
                 stream.close()
 
-    def _chunk_records(self, index: int, stream: IO[bytes], ref: ChunkRef) -> Iterator[tuple[ChannelInfo, Message]]:
+    def _chunk_items(self, index: int, stream: IO[bytes], ref: ChunkRef, start_ns: int | None, end_ns: int | None,
+                     wanted: set[str] | None) -> list[tuple[int, int, int, int, ChannelInfo, _Row]]:
+        """One chunk's wanted messages as merge items: (log time, file, chunk offset, position, channel, row)."""
         log_file = self.files[index]
         try:
             stream.seek(ref.offset)
@@ -287,45 +321,37 @@ class DriveLog:
         except Exception as exc:  # mcap and the decompressors raise what they meet
             damage = DriveLogDamaged(log_file.path, ref.offset, f"unreadable chunk: {_describe(exc)}")
             self.damage.append(damage)
-            return
-        for record in records:
-            if isinstance(record, Channel) and record.id not in log_file.channels:
-                log_file.channels[record.id] = _channel_info(record)
-            elif isinstance(record, Schema):
-                log_file.schemas.setdefault(record.id, record)
-            elif isinstance(record, Message):
-                info = log_file.channels.get(record.channel_id)
-                if info is None:
-                    self.bad_records += 1
-                    continue
-                yield info, record
-
-    def _decode(self, info: ChannelInfo, record: Message) -> DriveLogMessage | None:
-        kind = info.kind
-        try:
-            if kind == "lidar":
-                return LidarChunk(info.metadata["sensor"], record.log_time, record.data, record.sequence,
-                                  "tx" if info.metadata.get("direction") == "tx" else "rx")
-            if kind == "can":
-                bus = info.metadata["bus"]
-                return CanFrame(bus, record.log_time, decode_can(record.data, bus))
-            if kind == "json":
-                return JsonRecord(info.topic, record.log_time, record.data)
-        except (KeyError, ValueError):
-            pass
-        self.bad_records += 1
-        return None
+            return []
+        channels, offset = log_file.channels, ref.offset
+        low = -1 if start_ns is None else start_ns
+        items = []
+        for position, record in enumerate(records):
+            if type(record) is not tuple:
+                if isinstance(record, Channel) and record.id not in channels:
+                    channels[record.id] = _channel_info(record)
+                elif isinstance(record, Schema):
+                    log_file.schemas.setdefault(record.id, record)
+                continue
+            info = channels.get(record[0])
+            if info is None:
+                self.bad_records += 1
+                continue
+            log_time = record[2]
+            if log_time >= low and (end_ns is None or log_time < end_ns) and (wanted is None or info.topic in wanted):
+                items.append((log_time, index, offset, position, info, record))
+        return items
 
 
 _MESSAGE_HEAD = struct.Struct("<HIQQ")
 _LOG_TIME = operator.itemgetter(0)
 
 
-def _chunk_messages(chunk: Chunk) -> list[McapRecord]:
-    """A chunk's records, as mcap's `breakup_chunk(validate_crc=True)` gives them, with the messages (nearly all
-    of a chunk) parsed in one loop over the decompressed bytes: replay reads tens of thousands a second."""
+def _chunk_messages(chunk: Chunk) -> list[McapRecord | _Row]:
+    """A chunk's records, as mcap's `breakup_chunk(validate_crc=True)` gives them but each message as a `_Row`,
+    parsed in one loop over the decompressed bytes (nearly all of a chunk's records: replay reads tens of
+    thousands a second)."""
     if chunk.compression not in ("zstd", "lz4", ""):
-        return breakup_chunk(chunk, validate_crc=True)  # mcap names what it cannot decompress
+        return _as_rows(breakup_chunk(chunk, validate_crc=True))  # mcap names what it cannot decompress
     data = chunk.data
     if chunk.compression == "zstd":
         data = zstandard.ZstdDecompressor().decompress(data, max_output_size=chunk.uncompressed_size)
@@ -334,7 +360,7 @@ def _chunk_messages(chunk: Chunk) -> list[McapRecord]:
     if chunk.uncompressed_crc != 0 and zlib.crc32(data) != chunk.uncompressed_crc:
         raise ValueError(f"chunk CRC mismatch: expected {chunk.uncompressed_crc:#010x}, "
                          f"got {zlib.crc32(data):#010x}")
-    records: list[McapRecord] = []
+    records: list[McapRecord | _Row] = []
     unpack_head, unpack_message = _RECORD_HEAD.unpack_from, _MESSAGE_HEAD.unpack_from
     view, end, pos = memoryview(data), len(data), 0
     message_op, channel_op, schema_op = int(Opcode.MESSAGE), int(Opcode.CHANNEL), int(Opcode.SCHEMA)
@@ -349,12 +375,17 @@ def _chunk_messages(chunk: Chunk) -> list[McapRecord]:
             if length < _MESSAGE_HEAD.size:
                 raise ValueError(f"a message record of {length} bytes at byte {start - 9}")
             channel_id, sequence, log_time, publish_time = unpack_message(view, start)
-            records.append(Message(channel_id=channel_id, sequence=sequence, log_time=log_time,
-                                   publish_time=publish_time, data=bytes(view[start + _MESSAGE_HEAD.size:pos])))
+            records.append((channel_id, sequence, log_time, publish_time, bytes(view[start + _MESSAGE_HEAD.size:pos])))
         elif opcode in (channel_op, schema_op):
             stream = ReadDataStream(io.BytesIO(view[start:pos]))
             records.append(Channel.read(stream) if opcode == channel_op else Schema.read(stream))
     return records
+
+
+def _as_rows(records: Iterable[McapRecord]) -> list[McapRecord | _Row]:
+    """mcap's records of a chunk with each message as a `_Row`, the form `_chunk_messages` gives."""
+    return [(r.channel_id, r.sequence, r.log_time, r.publish_time, r.data) if isinstance(r, Message) else r
+            for r in records]
 
 
 def _channel_info(record: Channel) -> ChannelInfo:

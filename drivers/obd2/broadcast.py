@@ -4,6 +4,11 @@
 `BroadcastSample`, `None` for an id the DBC does not describe, or raises a `BroadcastFrameError` (wrong
 length, bad CRC: counted in `health`, values not used). No bus, no clock: the driver, replay and the
 benchmark all call the same method.
+
+Most frames on the bus repeat the bytes of an earlier one (a gear, a pedal, a car standing still), so the
+decoder keeps the DBC decode of the last `MEMO_PER_ID` distinct payloads of each id: a repeated payload is
+not decoded again. Only payloads that decoded are kept; the length, CRC and counter checks, and the counts in
+`health`, run on every frame as before (a kept 0x236 payload passed its CRC, which depends on the bytes only).
 """
 
 from __future__ import annotations
@@ -19,6 +24,8 @@ from drivers.obd2.dbc import STEERING_COUNTER, STEERING_ID
 from drivers.obd2.errors import BroadcastFrameError, CrcError
 
 COUNTER_MODULO = 16
+MEMO_PER_ID = 256
+"""Distinct payloads whose decode is kept per frame id (the oldest goes first): a bounded memory on any bus."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -75,8 +82,14 @@ def steering_counter(data: bytes | bytearray) -> int:
 class BroadcastDecoder:
     """Decode the DBC's frames; check length, the 0x236 CRC and rolling counter."""
 
-    def __init__(self, db: Database) -> None:
+    def __init__(self, db: Database, *, memo_per_id: int = MEMO_PER_ID) -> None:
         self._messages: dict[int, Message] = {m.frame_id: m for m in db.messages if not m.is_extended_frame}
+        self._memo_per_id = memo_per_id
+        """0: every frame is decoded (the straightforward path, for the tests and the benchmark)."""
+        self._known: dict[int, tuple[Message, int, str, dict[bytes, dict[str, float]]]] = {
+            frame_id: (message, message.length, message.name, {}) for frame_id, message in self._messages.items()}
+        """Per id: the DBC message, its length and name, and the memo (payload -> its decoded signals, never
+        handed out: each sample gets a copy)."""
         self._last_counter: int | None = None
         self.health = BroadcastHealth()
 
@@ -84,29 +97,47 @@ class BroadcastDecoder:
     def frame_ids(self) -> frozenset[int]:
         return frozenset(self._messages)
 
+    @property
+    def memoised(self) -> int:
+        """Payloads whose decode is kept now, over all ids (at most `memo_per_id` each)."""
+        return sum(len(known[3]) for known in self._known.values())
+
     def feed_message(self, msg: can.Message, recv_ns: int) -> BroadcastSample | None:
         if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id:
             return None
         return self.feed(msg.arbitration_id, msg.data, recv_ns)
 
     def feed(self, arbitration_id: int, data: bytes | bytearray, recv_ns: int) -> BroadcastSample | None:
-        message = self._messages.get(arbitration_id)
-        if message is None:
+        known = self._known.get(arbitration_id)
+        if known is None:
             return None
-        if len(data) != message.length:
+        message, length, name, memo = known
+        if len(data) != length:
             self.health.length_errors[arbitration_id] += 1
             raise BroadcastFrameError(
-                f"frame 0x{arbitration_id:03X} ({message.name}) has {len(data)} bytes, the DBC says {message.length}")
-        if arbitration_id == STEERING_ID:
-            self._check_steering(data)
+                f"frame 0x{arbitration_id:03X} ({name}) has {len(data)} bytes, the DBC says {length}")
+        payload = bytes(data)
+        signals = memo.get(payload)
+        if signals is None:
+            if arbitration_id == STEERING_ID:
+                self._check_steering(data)
+            signals = self._decode(message, data)
+            if self._memo_per_id > 0:
+                if len(memo) >= self._memo_per_id:
+                    del memo[next(iter(memo))]
+                memo[payload] = signals
+        elif arbitration_id == STEERING_ID:
+            self._check_counter(data)  # the CRC of these bytes passed when they were decoded
+        self.health.frames[arbitration_id] += 1
+        return BroadcastSample(arbitration_id, name, signals.copy(), recv_ns)
+
+    def _decode(self, message: Message, data: bytes | bytearray) -> dict[str, float]:
         try:
             signals = message.decode(data, decode_choices=False)  # type: ignore[arg-type]  # any buffer decodes
         except Exception as exc:  # cantools' errors are not one family
-            self.health.decode_errors[arbitration_id] += 1
-            raise BroadcastFrameError(f"frame 0x{arbitration_id:03X} ({message.name}): {exc}") from exc
-        self.health.frames[arbitration_id] += 1
-        numbers: dict[str, float] = signals  # type: ignore[assignment]  # decode_choices=False: numbers only
-        return BroadcastSample(arbitration_id, message.name, numbers, recv_ns)
+            self.health.decode_errors[message.frame_id] += 1
+            raise BroadcastFrameError(f"frame 0x{message.frame_id:03X} ({message.name}): {exc}") from exc
+        return signals  # type: ignore[return-value]  # decode_choices=False: numbers only
 
     def _check_steering(self, data: bytes | bytearray) -> None:
         expected = crc8_j1850(data[:7])
@@ -114,6 +145,9 @@ class BroadcastDecoder:
             self.health.crc_errors += 1
             raise CrcError(f"frame 0x236: CRC 0x{data[7]:02X}, expected 0x{expected:02X} over D0..D6 "
                            f"{bytes(data[:7]).hex()}; values dropped")
+        self._check_counter(data)
+
+    def _check_counter(self, data: bytes | bytearray) -> None:
         counter = steering_counter(data)
         last = self._last_counter
         self._last_counter = counter

@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 from dataclasses import asdict, dataclass
 from enum import Enum
-from typing import Generic, TypeVar
+from typing import Generic, NamedTuple, TypeVar
 
 from daemon.core.clock import ns_to_seconds
 from daemon.core.config.schema import Freshness, Vehicle
@@ -109,8 +109,7 @@ class VehicleState:
                 "gear": self.gear.as_dict(), "raw": asdict(self.raw)}
 
 
-@dataclass(frozen=True, slots=True)
-class _Last:
+class _Last(NamedTuple):
     value: object
     recv_ns: int
 
@@ -132,25 +131,26 @@ class VehicleStateTracker:
 
     # -- inputs
     def on_broadcast(self, sample: BroadcastSample) -> None:
-        signals, frame_id = sample.signals, sample.frame_id
+        signals, frame_id, raw = sample.signals, sample.frame_id, self._raw
         if frame_id == dbc.SPEED_FINE_ID:
             kmh = signals[dbc.SPEED_FINE]
             self._speed_fine = _Last(kmh * KMH, sample.recv_ns)
-            self._raw.update(speed_fine_kmh=kmh)
+            raw["speed_fine_kmh"] = kmh
         elif frame_id == dbc.STEERING_ID:
             deg = signals[dbc.STEERING_ANGLE]
             self._steering = _Last(math.radians(deg), sample.recv_ns)
-            self._raw.update(steering_wheel_deg=deg,
-                                 steering_wheel_rate_deg_s=signals[dbc.STEERING_RATE],
-                                 steering_counter=int(signals[dbc.STEERING_COUNTER]))
+            raw["steering_wheel_deg"] = deg
+            raw["steering_wheel_rate_deg_s"] = signals[dbc.STEERING_RATE]
+            raw["steering_counter"] = int(signals[dbc.STEERING_COUNTER])
         elif frame_id == dbc.GEAR_ID:
             code = int(signals[dbc.GEAR])
             self._gear = _Last(code, sample.recv_ns)
-            self._raw.update(gear_code=code)
+            raw["gear_code"] = code
         elif frame_id == dbc.SPEED_ODOMETER_ID:
             kmh = signals[dbc.SPEED_COARSE]
             self._speed_coarse = _Last(kmh * KMH, sample.recv_ns)
-            self._raw.update(speed_coarse_kmh=kmh, odometer_km=int(signals[dbc.ODOMETER]))
+            raw["speed_coarse_kmh"] = kmh
+            raw["odometer_km"] = int(signals[dbc.ODOMETER])
 
     def on_obd_speed(self, speed_mps: float, recv_ns: int) -> None:
         self._speed_obd = _Last(speed_mps, recv_ns)

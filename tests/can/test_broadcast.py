@@ -85,6 +85,77 @@ def test_garbage_gives_a_typed_error_or_a_sample(frame_id: int, data: bytes) -> 
         tracker.snapshot(0)
 
 
+# -------------------------------------------------------------------------------------------- the memo
+def _outcome(decoder: BroadcastDecoder, frame_id: int, data: bytes, at: int) -> object:
+    try:
+        return decoder.feed(frame_id, data, at)
+    except BroadcastFrameError as exc:
+        return type(exc), str(exc)
+
+
+_PAYLOADS = [steering(5.0, 3), steering(5.0, 4), steering(-20.5, 4), bytes(8), bytes(7), bytes(3),
+             bytes([0xFF] * 8), ENC.encode(0x215, {dbc.SPEED_FINE: 42.0}), bytes([0x44]) + bytes(6)]
+
+
+@settings(max_examples=200, deadline=None)
+@given(frames=st.lists(st.tuples(st.sampled_from([0x200, 0x208, 0x210, 0x215, 0x236, 0x412, 0x418, 0x7E8]),
+                                 st.one_of(st.sampled_from(_PAYLOADS), st.binary(max_size=8))), max_size=60),
+       memo_per_id=st.integers(1, 4))
+def test_the_memo_changes_no_sample_and_no_count(frames: list[tuple[int, bytes]], memo_per_id: int) -> None:
+    """Repeated, changing, bad and evicted payloads: every sample, every error and every count is what the
+    decoder without a memo gives."""
+    memo, plain = BroadcastDecoder(DB, memo_per_id=memo_per_id), BroadcastDecoder(DB, memo_per_id=0)
+    for i, (frame_id, data) in enumerate(frames):
+        assert _outcome(memo, frame_id, data, i) == _outcome(plain, frame_id, data, i)
+    assert memo.health == plain.health
+    assert plain.memoised == 0 and memo.memoised <= memo_per_id * len(memo.frame_ids)
+
+
+def test_a_frame_whose_bytes_change_decodes_anew() -> None:
+    decoder = BroadcastDecoder(DB)
+    speeds = [10.0, 10.0, 20.0, 10.0, 20.0]
+    samples = [decoder.feed(0x215, ENC.encode(0x215, {dbc.SPEED_FINE: kmh}), i) for i, kmh in enumerate(speeds)]
+    assert [s.signals[dbc.SPEED_FINE] for s in samples if s is not None] == speeds
+    assert [s.recv_ns for s in samples if s is not None] == [0, 1, 2, 3, 4]
+    assert decoder.memoised == 2 and decoder.health.frames[0x215] == 5
+
+
+def test_a_sample_changed_by_its_reader_leaves_the_next_decode_alone() -> None:
+    decoder = BroadcastDecoder(DB)
+    data = ENC.encode(0x215, {dbc.SPEED_FINE: 30.0})
+    first = decoder.feed(0x215, data, 0)
+    assert first is not None
+    first.signals[dbc.SPEED_FINE] = -1.0
+    again = decoder.feed(0x215, bytearray(data), 1)  # python-can hands out bytearrays
+    assert again is not None and again.signals == {dbc.SPEED_FINE: 30.0}
+
+
+def test_the_memo_is_bounded_per_id() -> None:
+    decoder = BroadcastDecoder(DB, memo_per_id=8)
+    for i in range(300):
+        decoder.feed(0x215, ENC.encode(0x215, {dbc.SPEED_FINE: i * 0.5}), i)
+        decoder.feed(0x236, steering(i * 0.5, i % 16), i)
+    assert decoder.memoised == 16
+    assert decoder.health.frames[0x215] == decoder.health.frames[0x236] == 300
+    assert decoder.health.total_errors == 0
+
+
+def test_a_repeated_bad_frame_is_counted_every_time() -> None:
+    decoder = BroadcastDecoder(DB)
+    good = steering(3.0, 7)
+    bad = bytearray(good)
+    bad[7] ^= 0x10
+    decoder.feed(0x236, good, 0)
+    for i in range(3):
+        with pytest.raises(CrcError):
+            decoder.feed(0x236, bytes(bad), i + 1)
+        with pytest.raises(BroadcastFrameError, match="has 5 bytes"):
+            decoder.feed(0x215, bytes(5), i + 1)
+    assert decoder.health.crc_errors == 3 and decoder.health.length_errors[0x215] == 3
+    decoder.feed(0x236, good, 10)  # the same bytes again: its repeated counter is still counted
+    assert decoder.health.counter_repeated == 1 and decoder.health.frames[0x236] == 2
+
+
 # ------------------------------------------------------------------------------------------- vehicle state
 def tracker(**vehicle: float) -> VehicleStateTracker:
     return VehicleStateTracker(Vehicle.model_validate(vehicle), Freshness(speed_s=0.25, steering_s=0.1, gear_s=0.5))

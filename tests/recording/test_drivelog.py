@@ -222,3 +222,71 @@ def test_writing_to_a_full_disk_is_a_typed_error(tmp_path: Path) -> None:
 def test_rotated_names() -> None:
     first = Path("/data/drive.mcap")
     assert [rotated_path(first, i).name for i in range(3)] == ["drive.mcap", "drive_001.mcap", "drive_002.mcap"]
+
+
+@pytest.mark.parametrize("flags", range(128))
+def test_decoded_can_frames_are_what_python_can_builds(flags: int, monkeypatch: pytest.MonkeyPatch) -> None:
+    """`decode_can` fills the message's slots itself where python-can allows it: every attribute, for every
+    flag combination, is what `can.Message(...)` gives, and the constructor path gives the same."""
+    from daemon.recording import format as layout
+
+    fields = {"is_extended_id": 1, "is_remote_frame": 2, "is_error_frame": 4, "is_fd": 8, "bitrate_switch": 16,
+              "error_state_indicator": 32, "is_rx": 64}
+    kwargs = {name: bool(flags & bit) for name, bit in fields.items()}
+    record = encode_can(can.Message(timestamp=3.25, arbitration_id=0x1ABCDEF, dlc=5, data=b"\x01\x02\x03\x04\x05",
+                                    **kwargs))
+    expected = can.Message(timestamp=3.25, arbitration_id=0x1ABCDEF, dlc=5, channel="can7",
+                           data=b"\x01\x02\x03\x04\x05", **kwargs)
+    slots = [name for name in can.Message.__slots__ if name != "__weakref__"]
+    for direct in (True, False):
+        monkeypatch.setattr(layout, "_DIRECT", direct)
+        back = decode_can(record, "can7")
+        assert type(back) is can.Message
+        assert [(getattr(back, name), type(getattr(back, name))) for name in slots] == [
+            (getattr(expected, name), type(getattr(expected, name))) for name in slots]
+
+
+def test_the_reader_gives_what_mcaps_own_reader_gives(tmp_path: Path) -> None:
+    """Over several chunks, a window and a topic subset: the same messages in the same order as mcap's reader."""
+    from mcap.reader import make_reader
+
+    path = tmp_path / "drive.mcap"
+    _write_session(path, count=600, chunk_interval_s=0.05)
+    log = DriveLog.open(path, strict=True)
+    assert len(log.files[0].chunks) > 5
+    start, end = T0 + 101 * MS, T0 + 457 * MS
+    topics = ["/can/can0", "/lidar/lms_left/rx"]
+    ours = [(info.topic, m.log_time, m.publish_time, m.sequence, m.data)
+            for info, m in log.records(start_ns=start, end_ns=end, topics=topics)]
+    with open(path, "rb") as f:
+        theirs = [(channel.topic, m.log_time, m.publish_time, m.sequence, m.data)
+                  for _, channel, m in make_reader(f).iter_messages(topics=topics, starting_at=start, ending_before=end,
+                                                                    log_time_order=True)]
+    assert ours == theirs and len(ours) == 2 * (457 - 101) // 3
+    decoded = list(log.messages(start_ns=start, end_ns=end, topics=topics))
+    assert [(m.recv_ns, m.data if isinstance(m, LidarChunk) else encode_can(m.message)) for m in decoded] == [
+        (t, data) for _, t, _, _, data in ours]
+
+
+def test_records_that_do_not_fit_their_channel_are_counted_and_skipped(tmp_path: Path) -> None:
+    from mcap.writer import Writer
+
+    path = tmp_path / "odd.mcap"
+    with open(path, "wb") as f:
+        writer = Writer(f)
+        writer.start(profile="atlascar2")
+        schema = writer.register_schema("x", "atlascar2.layout", b"")
+        can_ok = writer.register_channel("/can/can0", "atlascar2.can", schema, {"bus": "can0"})
+        no_bus = writer.register_channel("/can/other", "atlascar2.can", schema, {})
+        no_sensor = writer.register_channel("/lidar/x/rx", "atlascar2.tcp", schema, {})
+        unknown = writer.register_channel("/imu", "cdr", schema, {})
+        good = encode_can(can.Message(arbitration_id=0x215, is_extended_id=False, data=bytes(8)))
+        for i, (channel, data) in enumerate([(can_ok, good), (can_ok, b"short"), (no_bus, good),
+                                             (no_sensor, b"bytes"), (unknown, b"\0\1"), (can_ok, good)]):
+            writer.add_message(channel, log_time=T0 + i * MS, data=data, publish_time=T0 + i * MS)
+        writer.finish()
+    log = DriveLog.open(path)
+    frames = list(log.messages())
+    assert [(type(m), m.recv_ns) for m in frames] == [(CanFrame, T0), (CanFrame, T0 + 5 * MS)]
+    assert log.bad_records == 4
+    assert len(list(log.records())) == 6  # the raw records are all there

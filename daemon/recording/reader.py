@@ -343,6 +343,8 @@ class DriveLog:
 
 
 _MESSAGE_HEAD = struct.Struct("<HIQQ")
+_MESSAGE_RECORD = struct.Struct("<BQHIQQ")
+"""A message record's opcode and length, then its channel id, sequence, log and publish times."""
 _LOG_TIME = operator.itemgetter(0)
 
 
@@ -360,24 +362,28 @@ def _chunk_messages(chunk: Chunk) -> list[McapRecord | _Row]:
     if chunk.uncompressed_crc != 0 and zlib.crc32(data) != chunk.uncompressed_crc:
         raise ValueError(f"chunk CRC mismatch: expected {chunk.uncompressed_crc:#010x}, "
                          f"got {zlib.crc32(data):#010x}")
+    if not isinstance(data, bytes):
+        data = bytes(data)  # slices of bytes are the messages' data, copied once
     records: list[McapRecord | _Row] = []
-    unpack_head, unpack_message = _RECORD_HEAD.unpack_from, _MESSAGE_HEAD.unpack_from
-    view, end, pos = memoryview(data), len(data), 0
+    unpack_head, unpack_message = _RECORD_HEAD.unpack_from, _MESSAGE_RECORD.unpack_from
+    end, pos, whole = len(data), 0, _MESSAGE_RECORD.size
     message_op, channel_op, schema_op = int(Opcode.MESSAGE), int(Opcode.CHANNEL), int(Opcode.SCHEMA)
     while pos < end:
         if pos + 9 > end:
             raise ValueError(f"a record cut short at byte {pos} of the chunk")
-        opcode, length = unpack_head(view, pos)
+        if end - pos >= whole:  # read as a message's heads at once: nearly every record is one
+            opcode, length, channel_id, sequence, log_time, publish_time = unpack_message(data, pos)
+        else:  # too near the end for a message: any message here runs past it
+            opcode, length = unpack_head(data, pos)
         start, pos = pos + 9, pos + 9 + length
         if pos > end:
             raise ValueError(f"a record of {length} bytes past the chunk's end at byte {start - 9}")
         if opcode == message_op:
             if length < _MESSAGE_HEAD.size:
                 raise ValueError(f"a message record of {length} bytes at byte {start - 9}")
-            channel_id, sequence, log_time, publish_time = unpack_message(view, start)
-            records.append((channel_id, sequence, log_time, publish_time, bytes(view[start + _MESSAGE_HEAD.size:pos])))
+            records.append((channel_id, sequence, log_time, publish_time, data[start + _MESSAGE_HEAD.size:pos]))
         elif opcode in (channel_op, schema_op):
-            stream = ReadDataStream(io.BytesIO(view[start:pos]))
+            stream = ReadDataStream(io.BytesIO(data[start:pos]))
             records.append(Channel.read(stream) if opcode == channel_op else Schema.read(stream))
     return records
 

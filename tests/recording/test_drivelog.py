@@ -290,3 +290,46 @@ def test_records_that_do_not_fit_their_channel_are_counted_and_skipped(tmp_path:
     assert [(type(m), m.recv_ns) for m in frames] == [(CanFrame, T0), (CanFrame, T0 + 5 * MS)]
     assert log.bad_records == 4
     assert len(list(log.records())) == 6  # the raw records are all there
+
+
+def _chunk_of(records: bytes) -> object:
+    from mcap.records import Chunk
+
+    return Chunk(compression="", data=records, message_start_time=0, message_end_time=0, uncompressed_crc=0,
+                 uncompressed_size=len(records))
+
+
+@settings(max_examples=200, deadline=None)
+@given(messages=st.lists(st.tuples(st.integers(0, 3), st.integers(0, 2**32 - 1), st.integers(0, 2**64 - 1),
+                                   st.binary(max_size=40)), max_size=12),
+       cut=st.integers(0, 2000), garbage=st.binary(max_size=12))
+def test_chunk_records_parse_as_mcap_parses_them(messages: list[tuple[int, int, int, bytes]], cut: int,
+                                                 garbage: bytes) -> None:
+    """A chunk's records, whole, cut anywhere or followed by garbage: the same messages, channels and schemas
+    as mcap's own `breakup_chunk`, or a ValueError (never another exception)."""
+    from mcap.data_stream import RecordBuilder
+    from mcap.records import Channel, Message, Schema
+    from mcap.stream_reader import breakup_chunk
+
+    from daemon.recording.reader import _as_rows, _chunk_messages
+
+    builder = RecordBuilder()
+    Schema(id=1, name="s", encoding="atlascar2.layout", data=b"layout").write(builder)
+    Channel(id=2, topic="/can/can0", message_encoding="atlascar2.can", schema_id=1, metadata={"bus": "can0"}).write(
+        builder)
+    for channel_id, sequence, log_time, data in messages:
+        Message(channel_id=channel_id, sequence=sequence, log_time=log_time, publish_time=log_time ^ 1,
+                data=data).write(builder)
+    whole = bytes(builder.end())
+    for records in (whole, whole[:cut], whole + garbage):
+        try:
+            expected: object = _as_rows(breakup_chunk(_chunk_of(records), validate_crc=True))  # type: ignore[arg-type]
+        except Exception:
+            expected = "error"
+        try:
+            got: object = _chunk_messages(_chunk_of(records))  # type: ignore[arg-type]
+        except ValueError:
+            got = "error"
+        if got != "error":  # mcap takes a record cut short as a shorter one: a cut is damage here
+            assert got == expected
+        assert records != whole or got == expected != "error"

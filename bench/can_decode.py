@@ -5,7 +5,9 @@ into memory, then replayed as fast as possible through `BroadcastListener.on_mes
 decode, 0x236 counter/CRC check, vehicle-state update) with a state snapshot every 20 ms of bus time, as the
 daemon runs it. Figures: CPU seconds per second of bus time (must stay under 5 % of one core) for every frame
 (an adapter without receive filters) and for the frames the kernel filters let through (SocketCAN on the car),
-against a straightforward baseline in the same run: `cantools` `Database.decode_message` per frame.
+against a straightforward baseline in the same run: `cantools` `Database.decode_message` per frame. The daemon
+path runs once more without the decoder's memo (`BroadcastDecoder(db, memo_per_id=0)`: every frame decoded by
+cantools) for the memo's own ratio.
 
 Without the capture (a user's clone) the bus is synthesised by the ECU emulator plus filler ids at the same
 frame rate, and the JSON line says `"source": "synthetic"`.
@@ -18,6 +20,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
+import platform
 import random
 import statistics
 import sys
@@ -28,10 +31,11 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 import can  # noqa: E402
+from machine import calibration_s  # noqa: E402  # bench/machine.py
 
 from daemon.core.clock import NS_PER_S  # noqa: E402
 from daemon.core.config.schema import Freshness, Vehicle  # noqa: E402
-from drivers.obd2.broadcast import BroadcastDecoder  # noqa: E402
+from drivers.obd2.broadcast import MEMO_PER_ID, BroadcastDecoder  # noqa: E402
 from drivers.obd2.bus import receive_filters  # noqa: E402
 from drivers.obd2.dbc import load_dbc  # noqa: E402
 from drivers.obd2.driver import BroadcastListener  # noqa: E402
@@ -79,10 +83,10 @@ def load_frames(quick: bool) -> tuple[list[can.Message], str]:
     return frames, "synthetic"
 
 
-def daemon_path(frames: list[can.Message], db) -> tuple[float, int]:  # type: ignore[no-untyped-def]
+def daemon_path(frames: list[can.Message], db, memo_per_id: int = MEMO_PER_ID) -> tuple[float, int]:  # type: ignore[no-untyped-def]
     clock = FrameClock()
     tracker = VehicleStateTracker(Vehicle(), Freshness())
-    listener = BroadcastListener(BroadcastDecoder(db), tracker, clock)
+    listener = BroadcastListener(BroadcastDecoder(db, memo_per_id=memo_per_id), tracker, clock)
     t0 = frames[0].timestamp
     next_snapshot = 0
     snapshots = 0
@@ -119,19 +123,21 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--quick", action="store_true", help="one repetition (and a shorter synthetic bus)")
     args = parser.parse_args()
+    calibration = calibration_s()
     frames, source = load_frames(args.quick)
     db = load_dbc()
     bus_s = frames[-1].timestamp - frames[0].timestamp
     filtered = kernel_filtered(frames, db)
     repeats = 1 if args.quick else 5
-    all_cpu, filt_cpu, base_cpu = [], [], []
+    all_cpu, filt_cpu, base_cpu, plain_cpu = [], [], [], []
     errors = 0
     for _ in range(repeats):
         cpu, errors = daemon_path(frames, db)
         all_cpu.append(cpu)
         filt_cpu.append(daemon_path(filtered, db)[0])
+        plain_cpu.append(daemon_path(frames, db, memo_per_id=0)[0])
         base_cpu.append(baseline(frames, db))
-    cpu_all, cpu_filt, cpu_base = min(all_cpu), min(filt_cpu), min(base_cpu)
+    cpu_all, cpu_filt, cpu_base, cpu_plain = min(all_cpu), min(filt_cpu), min(base_cpu), min(plain_cpu)
     n = len(frames)
     figures = {
         "bench": "can_decode",
@@ -148,13 +154,18 @@ def main() -> int:
         "baseline_us_per_frame": round(cpu_base / n * 1e6, 3),
         "baseline_cpu_pct_one_core": round(cpu_base / bus_s * 100.0, 3),
         "ratio_vs_baseline": round(cpu_all / cpu_base, 3),
+        "without_memo_us_per_frame": round(cpu_plain / n * 1e6, 3),
+        "ratio_vs_without_memo": round(cpu_all / cpu_plain, 3),
         "decode_errors": errors,
         "repeats": repeats,
         "spread_pct": (round(statistics.pstdev(all_cpu) / statistics.fmean(all_cpu) * 100.0, 1)
                        if repeats > 1 else 0.0),
         "limit_pct": LIMIT_PCT,
         "within_limit": cpu_all / bus_s * 100.0 < LIMIT_PCT,
+        "calibration_1e7_s": round(calibration, 3),
     }
+    print(f"machine: {platform.machine()}, Python {platform.python_version()}; calibration: 1e7 additions in "
+          f"{calibration:.2f} s")
     print(f"source {source}: {n} frames in {bus_s:.1f} s of bus time ({n / bus_s:.0f} frames/s), "
           f"{len(filtered)} pass the kernel filters")
     print(f"daemon decode path, every frame:   {figures['decode_us_per_frame']:.2f} us/frame, "
@@ -163,6 +174,8 @@ def main() -> int:
     print(f"daemon decode path, kernel-filtered: {figures['cpu_pct_one_core_kernel_filtered']:.2f} % of one core")
     print(f"baseline (cantools decode_message per frame): {figures['baseline_us_per_frame']:.2f} us/frame, "
           f"{figures['baseline_cpu_pct_one_core']:.2f} % of one core; ratio {figures['ratio_vs_baseline']:.2f}")
+    print(f"daemon decode path without the memo: {figures['without_memo_us_per_frame']:.2f} us/frame; "
+          f"ratio with/without {figures['ratio_vs_without_memo']:.2f}")
     print(json.dumps(figures))
     return 0
 

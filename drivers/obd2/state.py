@@ -171,35 +171,47 @@ class VehicleStateTracker:
 
     def _speed(self, now_ns: int) -> Reading[float]:
         limit = self.freshness.speed_s
-        candidates = ((self._speed_fine, Source.BROADCAST, "broadcast fine speed (0x215)"),
-                      (self._speed_obd, Source.OBD, f"OBD-II speed (PID 0x0D, OBD {self.obd_status})"),
-                      (self._speed_coarse, Source.BROADCAST_COARSE, "broadcast coarse speed (0x412)"))
-        reasons = []
-        for last, source, label in candidates:
-            reading = self._fresh(last, now_ns, limit, source, label)
-            if reading.value is not None:
-                return reading
-            reasons.append(reading.reason)
+        candidates = ((self._speed_fine, Source.BROADCAST), (self._speed_obd, Source.OBD),
+                      (self._speed_coarse, Source.BROADCAST_COARSE))
+        for last, source in candidates:
+            age = self._age(last, now_ns, limit)
+            if age is not None:
+                assert last is not None  # a value has an age
+                return Reading(last.value, source, last.recv_ns, age)  # type: ignore[arg-type]  # speeds are floats
+        labels = ("broadcast fine speed (0x215)", f"OBD-II speed (PID 0x0D, OBD {self.obd_status})",
+                  "broadcast coarse speed (0x412)")
+        reasons = [self._fresh(last, now_ns, limit, source, label).reason
+                   for (last, source), label in zip(candidates, labels, strict=True)]
         return Reading(None, reason="no fresh speed: " + "; ".join(r for r in reasons if r))
 
     def _gear_reading(self, now_ns: int) -> Reading[Gear]:
-        reading = self._fresh(self._gear, now_ns, self.freshness.gear_s, Source.BROADCAST, "gear (0x418)")
-        if reading.value is None:
-            return reading
-        code = int(reading.value)
+        last, limit = self._gear, self.freshness.gear_s
+        age = self._age(last, now_ns, limit)
+        if last is None or age is None:
+            return self._fresh(last, now_ns, limit, Source.BROADCAST, "gear (0x418)")
+        code = int(last.value)  # type: ignore[call-overload]  # gear codes are stored as int
         gear = Gear.from_raw(code)
         if gear is None:
             why = ("gear reads invalid (0xFF: key off)" if code == GEAR_INVALID_RAW
                    else f"unknown gear code 0x{code:02X}")
-            return Reading(None, Source.BROADCAST, reading.recv_ns, reading.age_s, why)
-        return Reading(gear, reading.source, reading.recv_ns, reading.age_s)
+            return Reading(None, Source.BROADCAST, last.recv_ns, age, why)
+        return Reading(gear, Source.BROADCAST, last.recv_ns, age)
 
     @staticmethod
-    def _fresh(last: _Last | None, now_ns: int, limit_s: float, source: Source, label: str) -> Reading:
+    def _age(last: _Last | None, now_ns: int, limit_s: float) -> float | None:
+        """The age in s of a value within its freshness limit; None for a stale or missing one."""
+        if last is None:
+            return None
+        age = ns_to_seconds(now_ns - last.recv_ns)
+        return None if age > limit_s else max(0.0, age)
+
+    @classmethod
+    def _fresh(cls, last: _Last | None, now_ns: int, limit_s: float, source: Source, label: str) -> Reading:
         if last is None:
             return Reading(None, reason=f"{label}: never received")
-        age = ns_to_seconds(now_ns - last.recv_ns)
-        if age > limit_s:
-            return Reading(None, reason=f"{label}: {age:.3f} s old (limit {limit_s:g} s)")
-        return Reading(last.value, source, last.recv_ns, max(0.0, age))
+        age = cls._age(last, now_ns, limit_s)
+        if age is None:
+            return Reading(None, reason=f"{label}: {ns_to_seconds(now_ns - last.recv_ns):.3f} s old "
+                                        f"(limit {limit_s:g} s)")
+        return Reading(last.value, source, last.recv_ns, age)
 

@@ -215,3 +215,21 @@ def test_gear_invalid_and_unknown_codes_are_not_a_gear() -> None:
     feed(t, 0x418, {dbc.GEAR: GEAR_RAW[Gear.R]}, 0)
     assert t.snapshot(100 * MS).gear.value is Gear.R
     assert t.snapshot(600 * MS).gear.value is None
+
+
+def test_a_reading_is_fresh_up_to_its_limit_with_its_age_and_stale_after_it() -> None:
+    t = tracker()
+    never = t.snapshot(0)
+    assert never.gear.reason == "gear (0x418): never received" and never.gear.source is None
+    feed(t, 0x418, {dbc.GEAR: GEAR_RAW[Gear.D]}, 100)
+    feed(t, 0x418, {dbc.GEAR: 0xFF}, 200)  # key off, then D again: the latest frame counts
+    at_limit = t.snapshot(200 * MS + 500 * MS)
+    assert at_limit.gear.reason == "gear reads invalid (0xFF: key off)" and at_limit.gear.age_s == pytest.approx(0.5)
+    feed(t, 0x418, {dbc.GEAR: GEAR_RAW[Gear.D]}, 300)
+    gear = t.snapshot(300 * MS + 500 * MS).gear
+    assert (gear.value, gear.source, gear.recv_ns, gear.age_s) == (Gear.D, Source.BROADCAST, 300 * MS, 0.5)
+    stale = t.snapshot(300 * MS + 500 * MS + 1).gear
+    assert stale.value is None and stale.reason == "gear (0x418): 0.500 s old (limit 0.5 s)"
+    assert (stale.source, stale.recv_ns, stale.age_s) == (None, None, None)
+    early = t.snapshot(299 * MS).gear  # a frame stamped after `now` (another clock's stamp): age 0, not negative
+    assert early.value is Gear.D and early.age_s == 0.0

@@ -53,6 +53,16 @@ def _frozen(array: npt.ArrayLike, dtype: type, name: str, sensor: str) -> np.nda
     return result
 
 
+_FLOAT64 = np.dtype(np.float64)
+_BOOL = np.dtype(np.bool_)
+
+
+def _owns_frozen(array: object, dtype: np.dtype[Any]) -> bool:
+    """An array nobody can change behind a scan's back: read-only, its own memory (no writable base), of `dtype`."""
+    return (type(array) is np.ndarray and array.dtype is dtype and array.base is None
+            and not array.flags.writeable and array.flags.c_contiguous)
+
+
 @dataclass(frozen=True, eq=False)
 class PolarScan:
     """One sweep of a planar scanner (LMS151): a range per beam.
@@ -80,6 +90,23 @@ class PolarScan:
         object.__setattr__(self, "angles_rad", angles)
         object.__setattr__(self, "valid", valid)
         object.__setattr__(self, "stamp_ns", _stamp(self.stamp_ns, self.sensor))
+
+    @classmethod
+    def adopt(cls, sensor: str, ranges_m: np.ndarray, angles_rad: np.ndarray, valid: np.ndarray,
+              stamp_ns: int) -> PolarScan:
+        """The scan over arrays that already are what the constructor makes of its input (1-D float64, float64
+        and bool of one length, read-only, each owning its memory, as a driver's decoder makes them): held as
+        they are, without per-field checks or copies. Any other input is checked and copied by the constructor.
+        """
+        if (_owns_frozen(ranges_m, _FLOAT64) and _owns_frozen(angles_rad, _FLOAT64) and _owns_frozen(valid, _BOOL)
+                and ranges_m.ndim == 1 and angles_rad.shape == ranges_m.shape and valid.shape == ranges_m.shape
+                and type(stamp_ns) is int):
+            scan = object.__new__(cls)
+            for name, value in (("sensor", sensor), ("ranges_m", ranges_m), ("angles_rad", angles_rad),
+                                ("valid", valid), ("stamp_ns", stamp_ns)):
+                object.__setattr__(scan, name, value)
+            return scan
+        return cls(sensor, ranges_m, angles_rad, valid, stamp_ns)
 
     def __len__(self) -> int:
         return int(self.ranges_m.shape[0])

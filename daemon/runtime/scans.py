@@ -15,7 +15,7 @@ from planner.scans import PointScan, PolarScan, Scan
 def planner_scan(sensor: str, scan: LmsScan | LdmrsScan, stamp_ns: int) -> Scan:
     """`scan` as the planner takes it: an LMS1xx sweep as a `PolarScan`, an LD-MRS sweep as a `PointScan`."""
     if isinstance(scan, LmsScan):
-        return PolarScan(sensor, scan.ranges, scan.angles, scan.valid, stamp_ns)
+        return PolarScan.adopt(sensor, scan.ranges, scan.angles, scan.valid, stamp_ns)  # read-only from the decoder
     return PointScan(sensor, scan.xyz_m, scan.flags, scan.valid, stamp_ns, scan.layer)
 
 

@@ -7,6 +7,7 @@ Every SICK framer (CoLa-A, CoLa-B, LD-MRS) keeps its unparsed bytes in one `Rece
     i = buf.find(b"\\x02\\x02\\x02\\x02")  # index of a marker (relative to the unread data) or -1
     j = buf.rfind_byte(0x02, 0, i)  # the last such byte before an index, or -1
     header = buf.peek(8)           # look without consuming (fewer bytes if fewer are buffered)
+    data, start = buf.window()     # the storage itself, for reading a whole telegram in place (hot paths)
     telegram = buf.take(n)         # consume and return n bytes (ValueError if fewer are buffered)
     buf.consume(n)                 # consume n bytes already peeked at, without copying them again
     buf.skip(n)                    # consume and forget up to n bytes (counted in `skipped`)
@@ -106,6 +107,11 @@ class ReceiveBuffer:
         """Up to `n` unread bytes from `start` on, without consuming them."""
         begin = self._start + max(0, start)
         return bytes(self._data[begin:begin + n])
+
+    def window(self) -> tuple[bytearray, int]:
+        """The storage and the index in it of the first unread byte: for a framer's hot path to judge and copy
+        a whole telegram in place. Read only, and only until the next call that feeds or consumes."""
+        return self._data, self._start
 
     def byte_at(self, index: int) -> int:
         """The unread byte at `index` (IndexError if there is none)."""

@@ -37,6 +37,7 @@ import itertools
 import logging
 import math
 from collections import deque
+from collections.abc import Iterable
 
 from daemon.core.clock import NS_PER_S
 
@@ -152,23 +153,10 @@ class DeviceClockMapper:
         self.last_reset_reason = reason
 
     def _append(self, x: float, y: float) -> None:
-        self._samples.append((x, y))
+        p = (x, y)
+        self._samples.append(p)
         self._sum_x += x
-        self._hull_push(self._hull, (x, y))
-
-    @staticmethod
-    def _hull_push(hull: list[tuple[float, float]], p: tuple[float, float]) -> None:
-        # Lower hull by Andrew's monotone chain; x never decreases within an epoch.
-        if hull and p[0] <= hull[-1][0]:
-            if p[1] >= hull[-1][1]:
-                return
-            hull.pop()
-        while len(hull) >= 2:
-            (x1, y1), (x2, y2) = hull[-2], hull[-1]
-            if (x2 - x1) * (p[1] - y1) - (y2 - y1) * (p[0] - x1) > 0:
-                break
-            hull.pop()
-        hull.append(p)
+        _hull_push(self._hull, p)
 
     def _evict(self) -> None:
         old = self._samples.popleft()
@@ -180,38 +168,89 @@ class DeviceClockMapper:
         # hull: rebuild only that stretch. It joins hull[1:] convexly, because those samples lay above the
         # evicted edge, so their edges into hull[1] are less steep than it.
         if len(hull) < 2:
-            self._hull = []
-            for p in self._samples:
-                self._hull_push(self._hull, p)
+            self._hull = _lower_hull(self._samples, math.inf)
             return
-        x_next = hull[1][0]
-        prefix: list[tuple[float, float]] = []
-        for p in self._samples:
-            if p[0] > x_next:
-                break
-            self._hull_push(prefix, p)
-        self._hull = prefix + hull[2:]
+        prefix = _lower_hull(self._samples, hull[1][0])
+        prefix += hull[2:]
+        self._hull = prefix
 
     def _drift_allowed(self) -> bool:
-        n = len(self._samples)
-        return (n >= self._min_samples and len(self._hull) >= 2
-                and self._samples[-1][0] - self._samples[0][0] >= self._min_span_s)
+        samples = self._samples
+        return (len(samples) >= self._min_samples and len(self._hull) >= 2
+                and samples[-1][0] - samples[0][0] >= self._min_span_s)
 
     def _estimate(self) -> tuple[float, float]:
-        if self._fit is None:
+        fit = self._fit
+        if fit is None:
+            hull = self._hull
             slope = 0.0
             if self._drift_allowed():
-                slope = self._hull_slope_at(self._sum_x / len(self._samples))
+                slope = _hull_slope_at(hull, self._sum_x / len(self._samples))
                 slope = min(self._max_drift, max(-self._max_drift, slope))
             # The lowest line of this slope touching the samples; its minimum is attained on a hull vertex.
-            intercept = min(y - slope * x for x, y in self._hull)
-            self._fit = (intercept, slope)
-        return self._fit
+            intercept = min([y - slope * x for x, y in hull])
+            fit = self._fit = (intercept, slope)
+        return fit
 
-    def _hull_slope_at(self, x_mean: float) -> float:
-        hull = self._hull
-        for (x1, y1), (x2, y2) in itertools.pairwise(hull):
-            if x2 >= x_mean:
-                return (y2 - y1) / (x2 - x1)
+
+# The hull helpers are module functions with the arithmetic written out: they run for every sample of every
+# scan (and, at an eviction, for the samples up to the next vertex), where a call per point costs more than
+# the geometry. Every comparison is the same expression in the same order, so the hull, and with it every
+# estimate, does not depend on which of them built it.
+def _hull_push(hull: list[tuple[float, float]], p: tuple[float, float]) -> None:
+    """Add `p` (x not below the last vertex's) to a lower hull by Andrew's monotone chain."""
+    px, py = p
+    if hull:
+        x2, y2 = hull[-1]
+        if px <= x2:
+            if py >= y2:
+                return
+            hull.pop()
+    while len(hull) >= 2:
         (x1, y1), (x2, y2) = hull[-2], hull[-1]
-        return (y2 - y1) / (x2 - x1)
+        if (x2 - x1) * (py - y1) - (y2 - y1) * (px - x1) > 0:
+            break
+        hull.pop()
+    hull.append(p)
+
+
+def _lower_hull(samples: Iterable[tuple[float, float]], x_stop: float) -> list[tuple[float, float]]:
+    """The lower hull of `samples` (x never decreasing) up to the first with x beyond `x_stop`: `_hull_push`
+    of each in turn, with the last vertex kept in locals (an eviction rebuilds ~10-50 samples every scan)."""
+    hull: list[tuple[float, float]] = []
+    push, pop = hull.append, hull.pop
+    n = 0
+    x2 = y2 = 0.0  # the last vertex, while n > 0
+    for p in samples:
+        px, py = p
+        if px > x_stop:
+            break
+        if n and px <= x2:
+            if py >= y2:
+                continue
+            pop()
+            n -= 1
+            if n:
+                x2, y2 = hull[-1]
+        while n >= 2:
+            x1, y1 = hull[-2]
+            if (x2 - x1) * (py - y1) - (y2 - y1) * (px - x1) > 0:
+                break
+            pop()
+            n -= 1
+            x2, y2 = x1, y1
+        push(p)
+        n += 1
+        x2, y2 = px, py
+    return hull
+
+
+def _hull_slope_at(hull: list[tuple[float, float]], x_mean: float) -> float:
+    """The slope of the hull edge over `x_mean` (the last edge beyond the hull's end)."""
+    x1, y1 = hull[0]
+    for x2, y2 in itertools.islice(hull, 1, None):
+        if x2 >= x_mean:
+            return (y2 - y1) / (x2 - x1)
+        x1, y1 = x2, y2
+    (x1, y1), (x2, y2) = hull[-2], hull[-1]
+    return (y2 - y1) / (x2 - x1)

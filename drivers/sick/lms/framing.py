@@ -206,6 +206,31 @@ class ColaBFramer(_Framer):
     framing: Framing = "cola-b"
 
     def next_frame(self) -> Frame | None:
+        # The usual cases first, judged in the buffer's storage without copies: nothing buffered, or a whole
+        # telegram at the front with its checksum right and no start inside it. The checks are the general
+        # path's own (same bounds, same searches), so either path gives the same frame; anything else, or a
+        # telegram that fails a check, goes the general way, which also words the errors.
+        data, s = self.buffer.window()
+        size = len(data) - s
+        if not size:
+            self._searched = 0
+            return None
+        if size >= _START_SIZE and data.startswith(COLA_B_MARKER, s) and data[s + 8] == 0x73 \
+                and 65 <= data[s + 9] <= 90 and 65 <= data[s + 10] <= 90:
+            length = int.from_bytes(data[s + 4:s + 8], "big")
+            total = 9 + length
+            if length <= self.max_payload and total <= size:
+                stop = total + _START_SIZE - 1 if total + _START_SIZE - 1 < size else size
+                begin = self._searched or 1
+                if stop - begin < _START_SIZE or data.find(COLA_B_MARKER, s + begin, s + stop - _START_SIZE + 4) < 0:
+                    payload = bytes(data[s + 8:s + 8 + length])
+                    if data[s + total - 1] == xor_checksum(payload):
+                        self._searched = 0
+                        self.buffer.consume(total)
+                        return self._emit(payload)
+        return self._next_frame_general()
+
+    def _next_frame_general(self) -> Frame | None:
         buf = self.buffer
         head = buf.peek(_START_SIZE)
         if not (len(head) == _START_SIZE and head[:4] == COLA_B_MARKER and head[8] == 0x73

@@ -252,11 +252,16 @@ def _to_ranges(ch: Channel, min_m: float, max_m: float) -> tuple[np.ndarray, np.
     ranges = np.empty(n, dtype=np.float64)
     valid = np.empty(n, dtype=np.bool_)
     good = K.scale_ranges(ch.values, ch.scale, ch.offset, min_m, max_m, ranges, valid)
+    # Read-only, as the shared angle arrays are: a scan can go to the planner (and its history) without copies.
+    ranges.flags.writeable = False
+    valid.flags.writeable = False
     return ranges, valid, int(good)
 
 
 def _scaled(ch: Channel) -> np.ndarray:
-    return ch.values * np.float64(ch.scale) + ch.offset
+    out: np.ndarray = ch.values * np.float64(ch.scale) + ch.offset
+    out.flags.writeable = False
+    return out
 
 
 def scan_from_telegram(telegram: ScanTelegram, min_range_m: float = MIN_RANGE_M,
@@ -298,6 +303,43 @@ _B_EVENT = struct.Struct(">4sIIi")
 _NO_BLOCKS = bytes(10)
 _B_TIME_ONLY = struct.Struct(">HHHHHBBBBBIH")  # position, name, comment flags 0; time 1 + block; event 0
 _TIME_ONLY_FLAGS = b"\0\0\0\0\0\0\0\1"
+
+
+_B_COMMON = struct.Struct(">HHIBBHHIIBBBBHIIHH5sffiHH")
+"""The header, no encoder, one 16-bit channel and its header: the start of what an LMS1xx streams by default."""
+_B_COMMON_END = 16 + _B_COMMON.size
+_B_NO_8BIT_NO_BLOCKS = bytes(12)
+_B_NO_8BIT_TIME_ONLY = b"\0\0" + _TIME_ONLY_FLAGS
+
+
+def _decode_b_common(payload: bytes, command: str, min_m: float, max_m: float) -> LmsScan | None:
+    """The scan of the layout an LMS1xx streams unless told otherwise (DIST1 only, no encoder, no 8-bit channel,
+    no optional block but the time), in one struct read; None for any other layout, or a telegram that does
+    not fit it, which `_decode_b` then reads field by field (and words the error). The fields and arrays are
+    `_decode_b`'s and `scan_from_telegram`'s own."""
+    size = len(payload)
+    if size < _B_COMMON_END:
+        return None
+    f = _B_COMMON.unpack_from(payload, 16)
+    if f[16] or f[17] != 1 or f[18] != b"DIST1":
+        return None
+    count = f[23]
+    end = _B_COMMON_END + 2 * count
+    rest = size - end
+    if rest == 12 and payload.endswith(_B_NO_8BIT_NO_BLOCKS):
+        time_block = None
+    elif rest == 2 + _B_TIME_ONLY.size and payload.startswith(_B_NO_8BIT_TIME_ONLY, end) \
+            and payload.endswith(b"\0\0"):
+        time_block = ScanTime(*_B_TIME_ONLY.unpack_from(payload, end + 2)[4:11])
+    else:
+        return None
+    header = ScanHeader(f[0], f[1], f[2], (f[3], f[4]), f[5], f[6], f[7], f[8], (f[9], f[10]), (f[11], f[12]),
+                        f[13], f[14], f[15], ())
+    dist1 = Channel("DIST1", f[19], f[20], f[21], f[22], np.frombuffer(payload, ">u2", count, _B_COMMON_END)
+                    .astype(np.uint16))
+    telegram = ScanTelegram(header, (dist1,), (), None, None, None, time_block, None, command)
+    ranges, valid, good = _to_ranges(dist1, min_m, max_m)
+    return LmsScan(telegram, ranges, _angles(f[21], f[22], count), valid, None, None, None, None, good)
 
 
 def _decode_b(payload: bytes, pos: int, command: str) -> ScanTelegram:
@@ -638,6 +680,10 @@ def decode_scan_telegram(payload: bytes, framing: Framing) -> ScanTelegram:
 def decode_scan(payload: bytes, framing: Framing, min_range_m: float = MIN_RANGE_M,
                 max_range_m: float = LMS_MAX_RANGE_M) -> LmsScan:
     """One LMDscandata payload to an `LmsScan` (wire fields plus ranges, angles, validity, RSSI)."""
+    if framing == "cola-b" and is_scan_payload(payload):
+        scan = _decode_b_common(payload, payload[:3].decode(), min_range_m, max_range_m)
+        if scan is not None:
+            return scan
     return scan_from_telegram(decode_scan_telegram(payload, framing), min_range_m, max_range_m)
 
 

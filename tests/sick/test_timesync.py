@@ -133,3 +133,23 @@ def test_estimate_is_a_lower_envelope(steps: list[tuple[float, float]], drift_pp
     assert mapped == sorted(mapped)
     assert abs(mapper.drift_ppm) <= 500.0
     assert mapper.resets == 0
+
+
+@settings(max_examples=80, deadline=None)
+@given(st.lists(st.tuples(st.sampled_from([0.0, 0.02, 0.02, 0.08]), st.floats(0.0, 0.01)), min_size=1, max_size=400),
+       st.sampled_from([2, 3, 16, 64]), st.sampled_from([0.3, 60.0]))
+def test_the_window_hull_is_kept_as_a_rebuild_would_make_it(steps: list[tuple[float, float]], window: int,
+                                                             window_s: float) -> None:
+    """Evictions (by count and by age) splice a rebuilt stretch onto the hull: it stays the window's lower hull,
+    vertex for vertex, with repeated device times too."""
+    from drivers.sick.timesync import _hull_push, _lower_hull
+
+    mapper = DeviceClockMapper(window_samples=window, window_s=window_s)
+    device = 10.0
+    for step, latency in steps:
+        device += step
+        mapper.observe(device, round((5.0 + device + latency) * NS_PER_S))
+        rebuilt: list[tuple[float, float]] = []
+        for sample in mapper._samples:
+            _hull_push(rebuilt, sample)
+        assert mapper._hull == rebuilt == _lower_hull(mapper._samples, float("inf"))

@@ -305,6 +305,7 @@ _B_TIME_ONLY = struct.Struct(">HHHHHBBBBBIH")  # position, name, comment flags 0
 _TIME_ONLY_FLAGS = b"\0\0\0\0\0\0\0\1"
 
 
+_new = tuple.__new__
 _B_COMMON = struct.Struct(">HHIBBHHIIBBBBHIIHH5sffiHH")
 """The header, no encoder, one 16-bit channel and its header: the start of what an LMS1xx streams by default."""
 _B_COMMON_END = 16 + _B_COMMON.size
@@ -333,13 +334,14 @@ def _decode_b_common(payload: bytes, command: str, min_m: float, max_m: float) -
         time_block = ScanTime(*_B_TIME_ONLY.unpack_from(payload, end + 2)[4:11])
     else:
         return None
-    header = ScanHeader(f[0], f[1], f[2], (f[3], f[4]), f[5], f[6], f[7], f[8], (f[9], f[10]), (f[11], f[12]),
-                        f[13], f[14], f[15], ())
-    dist1 = Channel("DIST1", f[19], f[20], f[21], f[22], np.frombuffer(payload, ">u2", count, _B_COMMON_END)
-                    .astype(np.uint16))
-    telegram = ScanTelegram(header, (dist1,), (), None, None, None, time_block, None, command)
+    # Every field given, in order: the tuples are made directly (a NamedTuple's own __new__ is a Python call each).
+    header = _new(ScanHeader, (f[0], f[1], f[2], (f[3], f[4]), f[5], f[6], f[7], f[8], (f[9], f[10]),
+                               (f[11], f[12]), f[13], f[14], f[15], ()))
+    dist1 = _new(Channel, ("DIST1", f[19], f[20], f[21], f[22],
+                           np.frombuffer(payload, ">u2", count, _B_COMMON_END).astype(np.uint16)))
+    telegram = _new(ScanTelegram, (header, (dist1,), (), None, None, None, time_block, None, command))
     ranges, valid, good = _to_ranges(dist1, min_m, max_m)
-    return LmsScan(telegram, ranges, _angles(f[21], f[22], count), valid, None, None, None, None, good)
+    return _new(LmsScan, (telegram, ranges, _angles(f[21], f[22], count), valid, None, None, None, None, good))
 
 
 def _decode_b(payload: bytes, pos: int, command: str) -> ScanTelegram:
@@ -681,10 +683,14 @@ def decode_scan(payload: bytes, framing: Framing, min_range_m: float = MIN_RANGE
                 max_range_m: float = LMS_MAX_RANGE_M) -> LmsScan:
     """One LMDscandata payload to an `LmsScan` (wire fields plus ranges, angles, validity, RSSI)."""
     if framing == "cola-b" and is_scan_payload(payload):
-        scan = _decode_b_common(payload, payload[:3].decode(), min_range_m, max_range_m)
+        scan = _decode_b_common(payload, _COMMANDS[payload[:3]], min_range_m,
+                                max_range_m)
         if scan is not None:
             return scan
     return scan_from_telegram(decode_scan_telegram(payload, framing), min_range_m, max_range_m)
+
+
+_COMMANDS = {b"sSN": "sSN", b"sRA": "sRA"}
 
 
 def encode_scan(telegram: ScanTelegram, framing: Framing) -> bytes:

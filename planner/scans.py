@@ -57,10 +57,15 @@ _FLOAT64 = np.dtype(np.float64)
 _BOOL = np.dtype(np.bool_)
 
 
+_set = object.__setattr__  # how a frozen dataclass sets its own fields
+
+
 def _owns_frozen(array: object, dtype: np.dtype[Any]) -> bool:
     """An array nobody can change behind a scan's back: read-only, its own memory (no writable base), of `dtype`."""
-    return (type(array) is np.ndarray and array.dtype is dtype and array.base is None
-            and not array.flags.writeable and array.flags.c_contiguous)
+    if type(array) is not np.ndarray or array.dtype is not dtype or array.base is not None:
+        return False
+    flags = array.flags
+    return not flags.writeable and flags.c_contiguous
 
 
 @dataclass(frozen=True, eq=False)
@@ -102,9 +107,11 @@ class PolarScan:
                 and ranges_m.ndim == 1 and angles_rad.shape == ranges_m.shape and valid.shape == ranges_m.shape
                 and type(stamp_ns) is int):
             scan = object.__new__(cls)
-            for name, value in (("sensor", sensor), ("ranges_m", ranges_m), ("angles_rad", angles_rad),
-                                ("valid", valid), ("stamp_ns", stamp_ns)):
-                object.__setattr__(scan, name, value)
+            _set(scan, "sensor", sensor)
+            _set(scan, "ranges_m", ranges_m)
+            _set(scan, "angles_rad", angles_rad)
+            _set(scan, "valid", valid)
+            _set(scan, "stamp_ns", stamp_ns)
             return scan
         return cls(sensor, ranges_m, angles_rad, valid, stamp_ns)
 

@@ -103,16 +103,21 @@ class DeviceClockMapper:
                 early_s = (self.to_host_ns(device_s) - host_recv_ns) / NS_PER_S
                 if early_s > self._jump_s:
                     self._auto_reset(f"device time jumped forward (sample {early_s:.3f} s earlier than possible)")
-        if not self._samples:
+        samples = self._samples  # (a new deque after a reset above)
+        if not samples:
             self._dev0 = device_s
             self._host0_ns = int(host_recv_ns)
         x = device_s - self._dev0
         y = (int(host_recv_ns) - self._host0_ns) / NS_PER_S - x
-        self._append(x, y)
+        sample = (x, y)
+        samples.append(sample)
+        self._sum_x += x
+        _hull_push(self._hull, sample)
         self._last_dev = device_s
-        while self._samples and x - self._samples[0][0] > self._window_s:
+        window_s = self._window_s
+        while samples and x - samples[0][0] > window_s:
             self._evict()
-        while len(self._samples) > self._window_samples:
+        while len(samples) > self._window_samples:
             self._evict()
         self._fit = None
 
@@ -151,12 +156,6 @@ class DeviceClockMapper:
         log.warning("device clock estimate reset: %s", reason)
         self.reset()
         self.last_reset_reason = reason
-
-    def _append(self, x: float, y: float) -> None:
-        p = (x, y)
-        self._samples.append(p)
-        self._sum_x += x
-        _hull_push(self._hull, p)
 
     def _evict(self) -> None:
         old = self._samples.popleft()

@@ -127,7 +127,7 @@ class ArcPlanner:
         far = np.array([[1e3, 0.0]])
         ahead = np.array([[5.0, 0.0], [5.0, 0.5], [5.0, -0.5]])
         for cloud in (far, ahead):
-            cloud.flags.writeable = False  # as planner.fusion hands clouds over
+            cloud.setflags(write=False)  # as planner.fusion hands clouds over
         polylines = [np.array([[0.0, 50.0], [1.0, 50.0]])]
         goal = AttractorPose(10.0, 0.0, 0.0)  # explicit: the configured attractor may need a route
         own_kernel, history = self._kernel, list(self._history)
@@ -220,7 +220,7 @@ class ArcPlanner:
 
     def _clamped(self, speed: float) -> np.ndarray:
         clamped = self._lengths < self.hypotheses.nominal_length(speed)
-        clamped.flags.writeable = False
+        clamped.setflags(write=False)
         return clamped
 
     def _one_curvature_of(self, angle: float) -> np.ndarray:
@@ -273,5 +273,5 @@ class ArcPlanner:
 
 def _frozen_copy(array: np.ndarray) -> np.ndarray:
     copy = array.copy()
-    copy.flags.writeable = False
+    copy.setflags(write=False)
     return copy

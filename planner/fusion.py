@@ -323,7 +323,7 @@ class FusedCloud:
 # ------------------------------------------------------------------------------------------------- fuser
 def _read_only(*arrays: np.ndarray) -> None:
     for array in arrays:
-        array.flags.writeable = False
+        array.setflags(write=False)
 
 
 class ScanFuser:

@@ -49,7 +49,7 @@ def _frozen(array: npt.ArrayLike, dtype: type, name: str, sensor: str) -> np.nda
         raise ScanError(f"{sensor}: {name} cannot be read as {np.dtype(dtype).name}: {exc}") from None
     if result is array:  # never freeze the caller's own buffer behind their back
         result = result.copy()
-    result.flags.writeable = False
+    result.setflags(write=False)
     return result
 
 

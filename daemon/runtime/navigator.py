@@ -38,7 +38,10 @@ from drivers.obd2.state import Reading, VehicleState
 from drivers.sick.link import ReceivedScan, SensorLink
 
 if TYPE_CHECKING:
-    from daemon.runtime.assist import WarningBoard
+    from collections.abc import Callable
+
+    from daemon.core.config.schema import Assist
+    from daemon.runtime.assist import Condition, WarningBoard
     from daemon.runtime.cycle import PlanningCycle
     from planner.scans import Scan
 
@@ -59,12 +62,17 @@ class Navigator:
         # numba with them, are not even imported (the daemon's SocketCAN test runs so in an emulated VM).
         self.planning: PlanningCycle | None = planning
         self.warnings: WarningBoard | None = None
+        self._from_received: Callable[[ReceivedScan[object]], Scan | None] | None = None
+        self._assess: Callable[[CycleResult, Assist], list[Condition]] | None = None
         if self.sensors:
-            from daemon.runtime.assist import WarningBoard
+            from daemon.runtime.assist import WarningBoard, assess
             from daemon.runtime.cycle import PlanningCycle
+            from daemon.runtime.scans import from_received
 
             self.planning = planning or PlanningCycle(config)
             self.warnings = WarningBoard(config.assist)
+            # kept here: an import statement in `offer` and `warn` costs a microsecond at every scan and cycle
+            self._from_received, self._assess = from_received, assess
         self.mailboxes: dict[str, Mailbox[Scan]] = {name: Mailbox() for name in self.sensors}
         self._recv_ns: dict[str, int] = {}
         self._lms_headers: dict[str, Any] = {}
@@ -76,11 +84,11 @@ class Navigator:
     # -------------------------------------------------------------------------------------------- inputs
     def offer(self, received: ReceivedScan[object]) -> bool:
         """Keep a driver's scan as its sensor's newest; True when it is the trigger sensor's."""
-        from daemon.runtime.scans import from_received  # loaded with the first scan, then a dict lookup
-
         box = self.mailboxes.get(received.sensor)
-        scan = from_received(received)
-        if box is None or scan is None:
+        if box is None or self._from_received is None:
+            return False
+        scan = self._from_received(received)
+        if scan is None:
             return False
         box.put(scan)
         telegram = getattr(received.scan, "telegram", None)  # an LMS1xx scan: its header names the device
@@ -118,10 +126,8 @@ class Navigator:
 
     def warn(self, result: CycleResult, wall_ns: int) -> Outputs:
         """The cycle's driver-assist conditions into the warning board; the warnings if they are due."""
-        from daemon.runtime.assist import assess
-
-        assert self.warnings is not None  # a cycle ran: there is a lidar
-        warnings = self.warnings.update(assess(result, self.config.assist), result.now_ns, wall_ns)
+        assert self.warnings is not None and self._assess is not None  # a cycle ran: there is a lidar
+        warnings = self.warnings.update(self._assess(result, self.config.assist), result.now_ns, wall_ns)
         return [] if warnings is None else [("warnings", warnings)]
 
     def min_dist(self, wall_ns: int) -> Outputs:

@@ -253,14 +253,14 @@ def _to_ranges(ch: Channel, min_m: float, max_m: float) -> tuple[np.ndarray, np.
     valid = np.empty(n, dtype=np.bool_)
     good = K.scale_ranges(ch.values, ch.scale, ch.offset, min_m, max_m, ranges, valid)
     # Read-only, as the shared angle arrays are: a scan can go to the planner (and its history) without copies.
-    ranges.flags.writeable = False
-    valid.flags.writeable = False
+    ranges.setflags(write=False)
+    valid.setflags(write=False)
     return ranges, valid, int(good)
 
 
 def _scaled(ch: Channel) -> np.ndarray:
     out: np.ndarray = ch.values * np.float64(ch.scale) + ch.offset
-    out.flags.writeable = False
+    out.setflags(write=False)
     return out
 
 

@@ -101,8 +101,30 @@ class CoverageModel:
             if line.length == 0.0:
                 continue
             count = max(2, math.ceil(line.length / spacing) + 1)
-            points = shapely.line_interpolate_point(line, np.linspace(0.0, line.length, count))
-            parts.append(shapely.get_coordinates(points))
+            parts.append(points_along(shapely.get_coordinates(line), np.linspace(0.0, line.length, count)))
         xy = np.ascontiguousarray(np.vstack(parts)) if parts else np.zeros((0, 2))
         xy.flags.writeable = False
         return xy
+
+
+def points_along(vertices: np.ndarray, distances: np.ndarray) -> np.ndarray:
+    """The points at `distances` (in [0, length]) along the polyline `vertices` (n >= 2, 2).
+
+    GEOS's `line_interpolate_point` with the same arithmetic (the first segment whose running end length
+    exceeds the distance, then (p1 - p0) * fraction + p0, its ends exact), vectorised: shapely walks the line
+    from its start for every distance, which made the coverage of every sensor set cost 20 ms at start-up.
+    """
+    delta = np.diff(vertices, axis=0)
+    lengths = np.sqrt(delta[:, 0] * delta[:, 0] + delta[:, 1] * delta[:, 1])
+    running = np.concatenate(([0.0], np.cumsum(lengths)))
+    found = np.searchsorted(running[1:], distances, side="right")
+    past_end = found >= lengths.size
+    segment = np.minimum(found, lengths.size - 1)
+    p0, p1 = vertices[segment], vertices[segment + 1]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        fraction = (distances - running[segment]) / lengths[segment]
+    out = (p1 - p0) * fraction[:, None] + p0
+    out[fraction <= 0.0] = p0[fraction <= 0.0]
+    out[fraction >= 1.0] = p1[fraction >= 1.0]
+    out[past_end] = vertices[-1]
+    return out

@@ -55,6 +55,7 @@ def _frozen(array: npt.ArrayLike, dtype: type, name: str, sensor: str) -> np.nda
 
 _FLOAT64 = np.dtype(np.float64)
 _BOOL = np.dtype(np.bool_)
+_UINT8 = np.dtype(np.uint8)
 
 
 _set = object.__setattr__  # how a frozen dataclass sets its own fields
@@ -153,6 +154,27 @@ class PointScan:
             if layer.shape != (count,):
                 raise ScanError(f"{self.sensor}: layer {layer.shape} must be ({count},)")
             object.__setattr__(self, "layer", layer)
+
+    @classmethod
+    def adopt(cls, sensor: str, xyz_m: np.ndarray, flags: np.ndarray, valid: np.ndarray, stamp_ns: int,
+              layer: np.ndarray | None = None) -> PointScan:
+        """The scan over arrays that already are what the constructor makes of its input ((N, 3) float64, then
+        uint8, bool and uint8 (or None) of length N, read-only, each owning its memory, as the LD-MRS decoder
+        makes them): held as they are, without copies. Any other input is checked and copied by the constructor.
+        """
+        if (_owns_frozen(xyz_m, _FLOAT64) and _owns_frozen(flags, _UINT8) and _owns_frozen(valid, _BOOL)
+                and (layer is None or (_owns_frozen(layer, _UINT8) and layer.shape == flags.shape))
+                and xyz_m.ndim == 2 and xyz_m.shape[1] == 3 and flags.shape == (xyz_m.shape[0],)
+                and valid.shape == flags.shape and type(stamp_ns) is int):
+            scan = object.__new__(cls)
+            _set(scan, "sensor", sensor)
+            _set(scan, "xyz_m", xyz_m)
+            _set(scan, "flags", flags)
+            _set(scan, "valid", valid)
+            _set(scan, "stamp_ns", stamp_ns)
+            _set(scan, "layer", layer)
+            return scan
+        return cls(sensor, xyz_m, flags, valid, stamp_ns, layer)
 
     def __len__(self) -> int:
         return int(self.xyz_m.shape[0])

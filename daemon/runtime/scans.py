@@ -16,7 +16,7 @@ def planner_scan(sensor: str, scan: LmsScan | LdmrsScan, stamp_ns: int) -> Scan:
     """`scan` as the planner takes it: an LMS1xx sweep as a `PolarScan`, an LD-MRS sweep as a `PointScan`."""
     if isinstance(scan, LmsScan):
         return PolarScan.adopt(sensor, scan.ranges, scan.angles, scan.valid, stamp_ns)  # read-only from the decoder
-    return PointScan(sensor, scan.xyz_m, scan.flags, scan.valid, stamp_ns, scan.layer)
+    return PointScan.adopt(sensor, scan.xyz_m, scan.flags, scan.valid, stamp_ns, scan.layer)  # read-only too
 
 
 def from_received(received: ReceivedScan[object]) -> Scan | None:

@@ -25,6 +25,7 @@ from drivers.sick.errors import FramingError
 
 MAGIC = b"\xaf\xfe\xc0\xc2"
 _MAGIC_SIZE = len(MAGIC)
+_MAGIC_FIRST = MAGIC[0]
 HEADER_SIZE = 24
 _HEADER = struct.Struct(">4sIIBBHII")
 
@@ -172,8 +173,9 @@ class LdmrsFramer:
         if held < end:
             return None
         self._body_searched = 0
-        buf.consume(HEADER_SIZE)
-        body = buf.take(size)
+        data, base = buf.window()
+        body = bytes(data[base + HEADER_SIZE:base + end])
+        buf.consume(end)
         self.frames += 1
         return LdmrsFrame(data_type=data_type, body=body, device_id=device, ntp=(seconds << 32) | fraction,
                           previous_size=previous, reserved=reserved)
@@ -204,13 +206,17 @@ class LdmrsFramer:
         fall back to the plain search when the bytes are full of it."""
         buf = self._buffer
         last = end - len(MAGIC)
-        index = buf.find_byte(MAGIC[0], start)
+        # In the storage itself (no bytes object per candidate): candidates start in [base + start, stop).
+        data, base = buf.window()
+        stop = base + last + 1
+        index = data.find(_MAGIC_FIRST, base + start, stop) if start <= last else -1
         for _ in range(16):
-            if index < 0 or index > last:
+            if index < 0:
                 return -1
-            if buf.peek(len(MAGIC), index) == MAGIC:
-                return index
-            index = buf.find_byte(MAGIC[0], index + 1)
+            if data.startswith(MAGIC, index):
+                return index - base
+            index = data.find(_MAGIC_FIRST, index + 1, stop)
+        index -= base
         return buf.find(MAGIC, index, last - index) if 0 <= index <= last else -1
 
     def frames_available(self) -> list[LdmrsFrame]:

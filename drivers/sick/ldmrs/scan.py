@@ -141,9 +141,9 @@ def _tables(ticks_per_rotation: int) -> np.ndarray:
 @njit
 def _convert(raw: np.ndarray, offset: int, count: int, tables: np.ndarray, elevation: np.ndarray, min_cm: int,
              max_cm: int, scale: float, yaw_ticks: int, tilt: np.ndarray, tilt_sign: float, polar: np.ndarray,
-             xyz: np.ndarray, ints: np.ndarray) -> int:
-    """Trim the zero-record tail, then fill polar[0..1] = range m, angle rad, xyz[i] = x, y, z and ints[0..3] = layer,
-    echo, masked flags, validity for the kept records. Returns how many records were kept.
+             xyz: np.ndarray, layers: np.ndarray, echoes: np.ndarray, point_flags: np.ndarray, valid: np.ndarray) -> int:
+    """Trim the zero-record tail, then fill polar[0..1] = range m, angle rad, xyz[i] = x, y, z and layer, echo,
+    masked flags and validity for the kept records. Returns how many records were kept.
 
     `yaw_ticks` is taken off every angle (a horizontal offset the device added); with `tilt_sign` +-1 the
     elevation of each point is its layer's turned by +-c(h) (`tilt` holds cos, sin of c per tick), with 0 the
@@ -167,9 +167,9 @@ def _convert(raw: np.ndarray, offset: int, count: int, tables: np.ndarray, eleva
         r = dist_cm * 0.01
         polar[0, i] = r
         polar[1, i] = ticks * scale
-        ints[0, i] = layer
-        ints[1, i] = layer_echo >> 4
-        ints[2, i] = raw[base + 1] & 0x0F
+        layers[i] = layer
+        echoes[i] = layer_echo >> 4
+        point_flags[i] = raw[base + 1] & 0x0F
         if layer < 4:
             k = ticks if ticks >= 0 else ticks + tpr
             if k < 0 or k >= tpr:  # beyond one rotation: only in malformed data
@@ -184,18 +184,19 @@ def _convert(raw: np.ndarray, offset: int, count: int, tables: np.ndarray, eleva
             xyz[i, 0] = horizontal * tables[0, k]
             xyz[i, 1] = horizontal * tables[1, k]
             xyz[i, 2] = r * sin_e
-            ints[3, i] = dist_cm >= min_cm and dist_cm <= max_cm  # min_cm >= 1: distance 0 is never valid
+            valid[i] = dist_cm >= min_cm and dist_cm <= max_cm  # min_cm >= 1: distance 0 is never valid
         else:  # not a documented layer: no geometry, never valid
             xyz[i, 0] = np.nan
             xyz[i, 1] = np.nan
             xyz[i, 2] = np.nan
-            ints[3, i] = 0
+            valid[i] = False
     return kept
 
 
 @dataclass(eq=False, slots=True)
 class LdmrsScan:
-    """One scan (0x2202); treat it as read-only (not frozen only because that costs 3 us per scan).
+    """One scan (0x2202); treat it as read-only (not frozen only because that costs 3 us per scan). Its decoded
+    arrays are read-only numpy arrays.
 
     Arrays are index-aligned, one entry per kept point, in the device's order (descending angle). Angles are
     radians, 0 ahead, counter-clockwise positive.
@@ -385,7 +386,12 @@ def decode_scan(body: bytes, *, min_range_m: float = DEFAULT_MIN_RANGE_M, max_ra
     raw = np.frombuffer(body, dtype=np.uint8)
     polar = np.empty((2, count))
     xyz = np.empty((count, 3))
-    ints = np.empty((4, count), dtype=np.uint8)
+    # Each array the planner takes (points, flags, validity, layer) is its own allocation, made read-only below,
+    # so that `PointScan.adopt` holds it as it is instead of copying it.
+    layers = np.empty(count, dtype=np.uint8)
+    echoes = np.empty(count, dtype=np.uint8)
+    point_flags = np.empty(count, dtype=np.uint8)
+    valid = np.empty(count, dtype=np.bool_)
     yaw_offset = yaw if flags & SCAN_FLAG_HORIZONTAL_OFFSET else 0
     if beam_tilt_rad == 0.0:
         tilt, tilt_sign = _NO_TILT, 0.0
@@ -393,7 +399,9 @@ def decode_scan(body: bytes, *, min_range_m: float = DEFAULT_MIN_RANGE_M, max_ra
         tilt, tilt_sign = _tilt_tables(tpr, beam_tilt_rad), mirror_sign(bool(flags & SCAN_FLAG_MIRROR_REAR),
                                                                          upside_down)
     kept = _convert(raw, SCAN_HEADER_SIZE, count, _tables(tpr), _ELEVATION, *range_limits_cm(min_range_m, max_range_m),
-                    2 * math.pi / tpr, yaw_offset, tilt, tilt_sign, polar, xyz, ints)
+                    2 * math.pi / tpr, yaw_offset, tilt, tilt_sign, polar, xyz, layers, echoes, point_flags, valid)
+    for array in (polar, xyz, layers, echoes, point_flags, valid):
+        array.flags.writeable = False
     dropped = count - kept
     damage = None
     if dropped:
@@ -401,13 +409,12 @@ def decode_scan(body: bytes, *, min_range_m: float = DEFAULT_MIN_RANGE_M, max_ra
                   f"zero (no angle, distance or width); dropped them, kept {kept}")
         if reject_damaged:
             raise DecodeError(damage)
-        polar = polar[:, :kept]
+        polar = polar[:, :kept]  # views, so a trimmed scan's arrays are copied into a PointScan
         xyz = xyz[:kept]
-        ints = ints[:, :kept]
+        layers, echoes, point_flags, valid = layers[:kept], echoes[:kept], point_flags[:kept], valid[:kept]
     records = raw[SCAN_HEADER_SIZE:SCAN_HEADER_SIZE + POINT_SIZE * kept].view(POINT_DTYPE)
     return LdmrsScan(number, status, sync, start_ntp, end_ntp, tpr, start_ticks, end_ticks, yaw, pitch, roll, mx, my,
-                     mz, flags, records, polar[0], polar[1], ints[3].view(np.bool_), xyz, ints[0], ints[1],
-                     ints[2], count, dropped, damage, min_range_m, max_range_m, beam_tilt_rad, upside_down, yaw_offset)
+                     mz, flags, records, polar[0], polar[1], valid, xyz, layers, echoes, point_flags, count, dropped, damage, min_range_m, max_range_m, beam_tilt_rad, upside_down, yaw_offset)
 
 
 def make_scan_body(*, scan_number: int, layer: np.ndarray, angle_ticks: np.ndarray, distance_cm: np.ndarray,

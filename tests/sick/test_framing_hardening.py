@@ -25,6 +25,7 @@ from drivers.sick.ldmrs.codec import (
     encode_message,
     make_scan_body,
 )
+from drivers.sick.ldmrs.framing import MAGIC
 from drivers.sick.ldmrs.synthetic import synthetic_scan_body
 from drivers.sick.lms.framing import ColaAFramer, ColaBFramer, frame
 from drivers.sick.lms.scan import make_scan_telegram
@@ -165,3 +166,30 @@ def test_a_garbage_run_costs_few_errors_whatever_its_length(unit: bytes, chunks:
         errors += bad
         frames += len(out)
     assert errors <= 2 * chunks + 1, f"{errors} errors for {len(garbage)} bytes of {unit!r} in {chunks} reads"
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(st.sampled_from([b"\xaf", b"\xaf\xfe", b"\xaf\xfe\xc0", b"\x00", b"\xc2"]), max_size=60),
+       st.none() | st.integers(0, 60), st.integers(1, 4))
+def test_ldmrs_magic_in_a_body_full_of_its_first_bytes_is_always_found(units: list[bytes], at: int | None,
+                                                                          split: int) -> None:
+    """The in-place magic search (byte candidates first, the plain search after 16 of them) finds a magic in a
+    body exactly when one is there, wherever the stream is split."""
+    body = bytearray(b"".join(units))
+    if at is not None:
+        body[min(at, len(body)):min(at, len(body))] = MAGIC
+    truncated = MAGIC in body
+    frames, errors = [], []
+    stream = LdmrsFrame(0x2202, bytes(body)).encode() + LdmrsFrame(0x2030, bytes(32)).encode()
+    framer = LdmrsFramer()
+    step = max(1, len(stream) // split)
+    for begin in range(0, len(stream), step):
+        framer.feed(stream[begin:begin + step])
+        got, bad = pending_frames(framer)
+        frames += got
+        errors += bad
+    assert bool(errors) == truncated and frames[-1].data_type == 0x2030  # the next frame always survives
+    if truncated:
+        assert all(f.data_type != 0x2202 for f in frames)
+    else:
+        assert [(f.data_type, f.body) for f in frames] == [(0x2202, bytes(body)), (0x2030, bytes(32))]

@@ -141,7 +141,8 @@ def _tables(ticks_per_rotation: int) -> np.ndarray:
 @njit
 def _convert(raw: np.ndarray, offset: int, count: int, tables: np.ndarray, elevation: np.ndarray, min_cm: int,
              max_cm: int, scale: float, yaw_ticks: int, tilt: np.ndarray, tilt_sign: float, polar: np.ndarray,
-             xyz: np.ndarray, layers: np.ndarray, echoes: np.ndarray, point_flags: np.ndarray, valid: np.ndarray) -> int:
+             xyz: np.ndarray, layers: np.ndarray, echoes: np.ndarray, point_flags: np.ndarray,
+             valid: np.ndarray) -> int:
     """Trim the zero-record tail, then fill polar[0..1] = range m, angle rad, xyz[i] = x, y, z and layer, echo,
     masked flags and validity for the kept records. Returns how many records were kept.
 
@@ -414,7 +415,8 @@ def decode_scan(body: bytes, *, min_range_m: float = DEFAULT_MIN_RANGE_M, max_ra
         layers, echoes, point_flags, valid = layers[:kept], echoes[:kept], point_flags[:kept], valid[:kept]
     records = raw[SCAN_HEADER_SIZE:SCAN_HEADER_SIZE + POINT_SIZE * kept].view(POINT_DTYPE)
     return LdmrsScan(number, status, sync, start_ntp, end_ntp, tpr, start_ticks, end_ticks, yaw, pitch, roll, mx, my,
-                     mz, flags, records, polar[0], polar[1], valid, xyz, layers, echoes, point_flags, count, dropped, damage, min_range_m, max_range_m, beam_tilt_rad, upside_down, yaw_offset)
+                     mz, flags, records, polar[0], polar[1], valid, xyz, layers, echoes, point_flags, count, dropped,
+                     damage, min_range_m, max_range_m, beam_tilt_rad, upside_down, yaw_offset)
 
 
 def make_scan_body(*, scan_number: int, layer: np.ndarray, angle_ticks: np.ndarray, distance_cm: np.ndarray,

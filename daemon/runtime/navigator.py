@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -50,6 +51,10 @@ def _ms(ns: int) -> float:
     return round(ns / 1e6, 4)
 
 
+def _no_scan(received: ReceivedScan[object]) -> Scan | None:
+    return None
+
+
 class Navigator:
     def __init__(self, config: AppConfig, planning: PlanningCycle | None = None) -> None:
         self.config = config
@@ -59,12 +64,15 @@ class Navigator:
         # numba with them, are not even imported (the daemon's SocketCAN test runs so in an emulated VM).
         self.planning: PlanningCycle | None = planning
         self.warnings: WarningBoard | None = None
+        self._planner_scan: Callable[[ReceivedScan[object]], Scan | None] = _no_scan  # no lidar: no mailbox either
         if self.sensors:
             from daemon.runtime.assist import WarningBoard
             from daemon.runtime.cycle import PlanningCycle
+            from daemon.runtime.scans import from_received
 
             self.planning = planning or PlanningCycle(config)
             self.warnings = WarningBoard(config.assist)
+            self._planner_scan = from_received  # held, not imported per scan (~0.5 us each, 112 a second)
         self.mailboxes: dict[str, Mailbox[Scan]] = {name: Mailbox() for name in self.sensors}
         self._recv_ns: dict[str, int] = {}
         self._lms_headers: dict[str, Any] = {}
@@ -76,11 +84,11 @@ class Navigator:
     # -------------------------------------------------------------------------------------------- inputs
     def offer(self, received: ReceivedScan[object]) -> bool:
         """Keep a driver's scan as its sensor's newest; True when it is the trigger sensor's."""
-        from daemon.runtime.scans import from_received  # loaded with the first scan, then a dict lookup
-
         box = self.mailboxes.get(received.sensor)
-        scan = from_received(received)
-        if box is None or scan is None:
+        if box is None:
+            return False
+        scan = self._planner_scan(received)
+        if scan is None:
             return False
         box.put(scan)
         telegram = getattr(received.scan, "telegram", None)  # an LMS1xx scan: its header names the device

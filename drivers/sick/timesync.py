@@ -33,7 +33,6 @@ forward: restart, NTP set), resets the estimate.
 
 from __future__ import annotations
 
-import itertools
 import logging
 import math
 from collections import deque
@@ -99,8 +98,13 @@ class DeviceClockMapper:
         if self._last_dev is not None:
             if device_s < self._last_dev:
                 self._auto_reset(f"device time went backwards ({self._last_dev:.6f} s -> {device_s:.6f} s)")
-            else:
-                early_s = (self.to_host_ns(device_s) - host_recv_ns) / NS_PER_S
+            else:  # to_host_ns(device_s), written out (samples are there: _last_dev is only set with them)
+                fit = self._fit
+                if fit is None:
+                    fit = self._estimate()
+                a, b = fit
+                xd = device_s - self._dev0
+                early_s = (self._host0_ns + round((xd + a + b * xd) * NS_PER_S) - host_recv_ns) / NS_PER_S
                 if early_s > self._jump_s:
                     self._auto_reset(f"device time jumped forward (sample {early_s:.3f} s earlier than possible)")
         samples = self._samples  # (a new deque after a reset above)
@@ -125,7 +129,8 @@ class DeviceClockMapper:
         """The host monotonic time (ns) of a device time. Raises `LookupError` before the first sample."""
         if not self._samples:
             raise LookupError("no device time observed yet: call observe() first")
-        a, b = self._estimate()
+        fit = self._fit
+        a, b = self._estimate() if fit is None else fit
         x = device_s - self._dev0
         return self._host0_ns + round((x + a + b * x) * NS_PER_S)
 
@@ -182,9 +187,21 @@ class DeviceClockMapper:
         fit = self._fit
         if fit is None:
             hull = self._hull
+            samples = self._samples
             slope = 0.0
-            if self._drift_allowed():
-                slope = _hull_slope_at(hull, self._sum_x / len(self._samples))
+            # _drift_allowed() and _hull_slope_at(), written out: this runs once for every scan.
+            if (len(samples) >= self._min_samples and len(hull) >= 2
+                    and samples[-1][0] - samples[0][0] >= self._min_span_s):
+                x_mean = self._sum_x / len(samples)
+                x1, y1 = hull[0]
+                for i in range(1, len(hull)):
+                    x2, y2 = hull[i]
+                    if x2 >= x_mean:
+                        break
+                    x1, y1 = x2, y2
+                else:
+                    (x1, y1), (x2, y2) = hull[-2], hull[-1]
+                slope = (y2 - y1) / (x2 - x1)
                 slope = min(self._max_drift, max(-self._max_drift, slope))
             # The lowest line of this slope touching the samples; its minimum is attained on a hull vertex.
             intercept = min([y - slope * x for x, y in hull])
@@ -242,14 +259,3 @@ def _lower_hull(samples: Iterable[tuple[float, float]], x_stop: float) -> list[t
         n += 1
         x2, y2 = px, py
     return hull
-
-
-def _hull_slope_at(hull: list[tuple[float, float]], x_mean: float) -> float:
-    """The slope of the hull edge over `x_mean` (the last edge beyond the hull's end)."""
-    x1, y1 = hull[0]
-    for x2, y2 in itertools.islice(hull, 1, None):
-        if x2 >= x_mean:
-            return (y2 - y1) / (x2 - x1)
-        x1, y1 = x2, y2
-    (x1, y1), (x2, y2) = hull[-2], hull[-1]
-    return (y2 - y1) / (x2 - x1)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -153,3 +155,32 @@ def test_the_window_hull_is_kept_as_a_rebuild_would_make_it(steps: list[tuple[fl
         for sample in mapper._samples:
             _hull_push(rebuilt, sample)
         assert mapper._hull == rebuilt == _lower_hull(mapper._samples, float("inf"))
+
+
+def fitted_line(samples: list[tuple[float, float]], hull: list[tuple[float, float]], x_mean: float, *,
+                min_samples: int = 8, min_span_s: float = 1.0, max_drift: float = 500e-6) -> tuple[float, float]:
+    """The estimate as the module doc defines it, step by step: the hull edge over `x_mean`, the mean device time
+    (the last edge beyond the hull's end), clamped, and the lowest line of that slope touching the hull."""
+    slope = 0.0
+    if len(samples) >= min_samples and len(hull) >= 2 and samples[-1][0] - samples[0][0] >= min_span_s:
+        edges = list(itertools.pairwise(hull))
+        (x1, y1), (x2, y2) = next((e for e in edges if e[1][0] >= x_mean), edges[-1])
+        slope = min(max_drift, max(-max_drift, (y2 - y1) / (x2 - x1)))
+    return min(y - slope * x for x, y in hull), slope
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.tuples(st.sampled_from([0.0, 0.02, 0.08, 0.3]), st.floats(0.0, 0.01)), min_size=1, max_size=300),
+       st.sampled_from([8, 64]))
+def test_every_mapped_time_follows_the_hull_line(steps: list[tuple[float, float]], window: int) -> None:
+    """The estimate written out for speed in `observe` and `to_host_ns` is the documented one, at every sample."""
+    mapper = DeviceClockMapper(window_samples=window)
+    device = 100.0
+    for step, latency in steps:
+        device += step
+        mapper.observe(device, round((7.0 + device + latency) * NS_PER_S))
+        # the mean device time from the mapper's running sum: a fresh sum can differ in its last bit
+        intercept, slope = fitted_line(list(mapper._samples), mapper._hull, mapper._sum_x / mapper.sample_count)
+        x = device - 0.01 - mapper._dev0
+        expected = mapper._host0_ns + round((x + intercept + slope * x) * NS_PER_S)
+        assert mapper.to_host_ns(device - 0.01) == expected

@@ -232,11 +232,12 @@ def _hull_push(hull: list[tuple[float, float]], p: tuple[float, float]) -> None:
 
 def _lower_hull(samples: Iterable[tuple[float, float]], x_stop: float) -> list[tuple[float, float]]:
     """The lower hull of `samples` (x never decreasing) up to the first with x beyond `x_stop`: `_hull_push`
-    of each in turn, with the last vertex kept in locals (an eviction rebuilds ~10-50 samples every scan)."""
+    of each in turn, with the last two vertices kept in locals (an eviction rebuilds ~10-50 samples every scan,
+    and most samples are checked against the last edge once and kept: no list lookup for that check)."""
     hull: list[tuple[float, float]] = []
     push, pop = hull.append, hull.pop
     n = 0
-    x2 = y2 = 0.0  # the last vertex, while n > 0
+    x1 = y1 = x2 = y2 = 0.0  # the last vertex (x2, y2) while n > 0, the one before it (x1, y1) while n > 1
     for p in samples:
         px, py = p
         if px > x_stop:
@@ -246,16 +247,19 @@ def _lower_hull(samples: Iterable[tuple[float, float]], x_stop: float) -> list[t
                 continue
             pop()
             n -= 1
-            if n:
-                x2, y2 = hull[-1]
+            x2, y2 = x1, y1
+            if n >= 2:
+                x1, y1 = hull[-2]
         while n >= 2:
-            x1, y1 = hull[-2]
             if (x2 - x1) * (py - y1) - (y2 - y1) * (px - x1) > 0:
                 break
             pop()
             n -= 1
             x2, y2 = x1, y1
+            if n >= 2:
+                x1, y1 = hull[-2]
         push(p)
         n += 1
+        x1, y1 = x2, y2
         x2, y2 = px, py
     return hull

@@ -402,7 +402,7 @@ def decode_scan(body: bytes, *, min_range_m: float = DEFAULT_MIN_RANGE_M, max_ra
     kept = _convert(raw, SCAN_HEADER_SIZE, count, _tables(tpr), _ELEVATION, *range_limits_cm(min_range_m, max_range_m),
                     2 * math.pi / tpr, yaw_offset, tilt, tilt_sign, polar, xyz, layers, echoes, point_flags, valid)
     for array in (polar, xyz, layers, echoes, point_flags, valid):
-        array.flags.writeable = False
+        array.setflags(write=False)
     dropped = count - kept
     damage = None
     if dropped:
@@ -413,7 +413,7 @@ def decode_scan(body: bytes, *, min_range_m: float = DEFAULT_MIN_RANGE_M, max_ra
         polar = polar[:, :kept]  # views, so a trimmed scan's arrays are copied into a PointScan
         xyz = xyz[:kept]
         layers, echoes, point_flags, valid = layers[:kept], echoes[:kept], point_flags[:kept], valid[:kept]
-    records = raw[SCAN_HEADER_SIZE:SCAN_HEADER_SIZE + POINT_SIZE * kept].view(POINT_DTYPE)
+    records = np.frombuffer(body, dtype=POINT_DTYPE, count=kept, offset=SCAN_HEADER_SIZE)
     return LdmrsScan(number, status, sync, start_ntp, end_ntp, tpr, start_ticks, end_ticks, yaw, pitch, roll, mx, my,
                      mz, flags, records, polar[0], polar[1], valid, xyz, layers, echoes, point_flags, count, dropped,
                      damage, min_range_m, max_range_m, beam_tilt_rad, upside_down, yaw_offset)

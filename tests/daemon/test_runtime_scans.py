@@ -4,6 +4,8 @@ sweep time."""
 from __future__ import annotations
 
 import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from daemon.runtime.scans import from_received
 from drivers.sick.ldmrs.scan import decode_scan as decode_ldmrs
@@ -41,3 +43,21 @@ def test_a_decoded_ldmrs_scan_is_adopted_without_copies_unless_trimmed() -> None
     planner = from_received(ReceivedScan("ldmrs", damaged, 1000, 900))
     assert isinstance(planner, PointScan) and planner.xyz_m is not damaged.xyz_m
     assert np.array_equal(planner.xyz_m, damaged.xyz_m) and planner.layer is not None and len(planner) == 2
+
+
+@settings(max_examples=50, deadline=None)
+@given(st.lists(st.tuples(st.integers(0, 7), st.integers(-1440, 1440), st.integers(0, 40000), st.integers(0, 255)),
+                max_size=40))
+def test_an_adopted_ldmrs_scan_equals_the_constructors_copy(points: list[tuple[int, int, int, int]]) -> None:
+    """Adopted (healthy scan) or copied (trimmed one), the planner scan holds what the constructor makes."""
+    layer, ticks, distance, flags = (np.array(column, dtype=np.int64).reshape(-1) for column in zip(*points)) \
+        if points else (np.zeros(0, np.int64),) * 4
+    body = make_ldmrs_body(scan_number=3, layer=layer, angle_ticks=ticks, distance_cm=distance, flags=flags)
+    scan = decode_ldmrs(body)
+    adopted = from_received(ReceivedScan("ldmrs", scan, 50, 40))
+    copied = PointScan("ldmrs", scan.xyz_m.copy(), scan.flags.copy(), scan.valid.copy(), 40, scan.layer.copy())
+    assert isinstance(adopted, PointScan) and adopted.layer is not None and copied.layer is not None
+    np.testing.assert_array_equal(adopted.xyz_m, copied.xyz_m)
+    for a, b in ((adopted.flags, copied.flags), (adopted.valid, copied.valid), (adopted.layer, copied.layer)):
+        assert a.dtype == b.dtype and np.array_equal(a, b)
+    assert adopted.stamp_ns == copied.stamp_ns and not adopted.xyz_m.flags.writeable

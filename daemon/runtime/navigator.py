@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -38,8 +39,6 @@ from drivers.obd2.state import Reading, VehicleState
 from drivers.sick.link import ReceivedScan, SensorLink
 
 if TYPE_CHECKING:
-    from collections.abc import Callable
-
     from daemon.core.config.schema import Assist
     from daemon.runtime.assist import Condition, WarningBoard
     from daemon.runtime.cycle import PlanningCycle

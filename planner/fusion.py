@@ -396,7 +396,7 @@ class ScanFuser:
         they were measured (the report's `motion` is None). Scans of sensors not in the configuration are
         ignored and named in the report.
         """
-        if isinstance(scans, Mapping):
+        if not isinstance(scans, list) and isinstance(scans, Mapping):  # the cycle's list skips the ABC check
             scans = scans.values()
         n_sensors = len(self.sensors)
         newest: list[Scan | None] = [None] * n_sensors
@@ -409,10 +409,12 @@ class ScanFuser:
             old = newest[i]
             if old is None or scan.stamp_ns > old.stamp_ns:
                 newest[i] = scan
+        sizes = [0] * n_sensors
         capacity = 1
-        for scan in newest:
+        for i, scan in enumerate(newest):
             if scan is not None:
-                capacity += len(scan)
+                sizes[i] = size = len(scan)
+                capacity += size
         obs_xy = np.empty((capacity, 2))
         obs_src = np.empty(capacity, dtype=np.int8)
         ray_xy = np.empty((capacity, 2))
@@ -436,7 +438,7 @@ class ScanFuser:
                 continue
             age_ns = plan_ns - scan.stamp_ns
             ages.append(age_ns * 1e-9)
-            received.append(len(scan))
+            received.append(sizes[i])
             if abs(age_ns) > self._freshness_ns:
                 statuses.append("stale")
                 continue
@@ -456,8 +458,8 @@ class ScanFuser:
             headings[i] = math.atan2(s * rx + c * ry, c * rx - s * ry)
             if isinstance(scan, PolarScan):
                 trig = self._trig[i]
-                if trig.shape[1] < len(scan):
-                    trig = self._trig[i] = np.full((3, len(scan)), np.nan)
+                if trig.shape[1] < sizes[i]:
+                    trig = self._trig[i] = np.full((3, sizes[i]), np.nan)
                 _fuse_polar(scan.ranges_m, scan.angles_rad, scan.valid, params, i, trig, obs_xy, obs_src,
                             ray_xy, ray_src, ray_reason, cursor, counts[i])
             else:

@@ -20,6 +20,7 @@ def test_warm_up_compiles_the_decoders_and_the_planning_kernels() -> None:
     for step in ("LMS1xx scan decoder", "LD-MRS scan decoder", "fusion, free space and planner", "warm-up done"):
         assert step in out, out
     for kernel in ("lms.kernels.tokenize_cola_a", "lms.kernels.copy_channel_values", "ldmrs.scan._convert",
+                   "sick.timesync_kernels.observe_sample",
                    "planner.fusion._fuse_polar", "planner.freespace._mark_rays", "planner.kernels.evaluate_swept",
                    "planner.kernels.evaluate_thesis"):
         assert kernel in out, out

@@ -144,7 +144,7 @@ def test_the_window_hull_is_kept_as_a_rebuild_would_make_it(steps: list[tuple[fl
                                                              window_s: float) -> None:
     """Evictions (by count and by age) splice a rebuilt stretch onto the hull: it stays the window's lower hull,
     vertex for vertex, with repeated device times too."""
-    from drivers.sick.timesync import _hull_push, _lower_hull
+    from timesync_reference import _hull_push, _lower_hull
 
     mapper = DeviceClockMapper(window_samples=window, window_s=window_s)
     device = 10.0

@@ -47,6 +47,7 @@ from daemon.core.lidars import (
     MIN_RANGE_M,
 )
 from daemon.core.limits import MAX_RANGE_LIMIT_M
+from drivers.sick import timesync_kernels
 from drivers.sick.errors import DecodeError
 from drivers.sick.ldmrs.framing import ntp_to_seconds
 
@@ -446,7 +447,8 @@ _warm = False
 
 
 def warm_up() -> None:
-    """Compile (or load from the cache) the scan kernel now, not on the first scan of a live link.
+    """Compile (or load from the cache) the scan kernel and the clock mapper's now, not on the first scan of a
+    live link.
 
     It decodes a two-point scan through `decode_scan`, so the kernel gets exactly the argument types real
     bodies give it. The first call in a process costs about a second without a numba cache; later calls nothing.
@@ -458,4 +460,5 @@ def warm_up() -> None:
                           distance_cm=np.array([1000, 2000]))
     decode_scan(body)
     decode_scan(body, beam_tilt_rad=0.02)  # the same specialisation: no second compilation
+    timesync_kernels.warm_up()  # every scan's device time then goes through the clock mapper's kernels
     _warm = True

@@ -25,6 +25,7 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from daemon.core.lidars import LMS_MAX_RANGE_M, MIN_RANGE_M
+from drivers.sick import timesync_kernels
 from drivers.sick.errors import DecodeError
 from drivers.sick.lms import kernels as K
 from drivers.sick.lms.fields import ColaAWriter, ColaBWriter
@@ -796,6 +797,7 @@ def warm_up() -> None:
     telegram = make_scan_telegram([0.0, 1.0], rssi=np.array([1, 2]))
     for framing in ("cola-a", "cola-b"):
         decode_scan(encode_scan(telegram, framing), framing)
+    timesync_kernels.warm_up()  # every scan's device time then goes through the clock mapper's kernels
     _warm = True
 
 

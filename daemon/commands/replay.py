@@ -173,14 +173,24 @@ def _fast(args: argparse.Namespace) -> int:
 
 def _fast_run(args: argparse.Namespace, tolerances: Any) -> int:
     import logging
+
+    drivers_log = logging.getLogger("drivers")
+    level = drivers_log.level
+    if not args.verbose:  # each recorded connect and start-up would be logged again: warnings only
+        drivers_log.setLevel(logging.WARNING)
+    try:
+        return _fast_replay(args, tolerances)
+    finally:  # the command may run inside a longer-lived process (tests, a notebook): leave logging as it was
+        drivers_log.setLevel(level)
+
+
+def _fast_replay(args: argparse.Namespace, tolerances: Any) -> int:
     import time
 
     from daemon.recording.reader import DriveLog
     from daemon.replay.config import replay_config
     from daemon.replay.fast import replay_to_file
 
-    if not args.verbose:  # each recorded connect and start-up would be logged again: warnings only
-        logging.getLogger("drivers").setLevel(logging.WARNING)
     log = DriveLog.open(args.log)
     for damage in log.damage:
         print(f"{PROG}: {damage}; replaying what comes before it", file=sys.stderr)

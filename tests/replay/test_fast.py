@@ -9,6 +9,7 @@ the live decisions, warnings and health.
 from __future__ import annotations
 
 import json
+import logging
 import math
 from pathlib import Path
 from typing import Any
@@ -73,6 +74,18 @@ def test_two_replays_write_byte_identical_logs_and_compare_equal(tmp_path: Path,
     assert log.metadata["atlascar2.replay"]["overrides"] == "[]"
     assert "atlascar2.config" in log.metadata
     assert all(m.value()["compute_ms"] == 0.0 for m in decisions)  # type: ignore[union-attr]  # JSON records
+
+
+def test_the_command_leaves_the_drivers_log_level_as_it_found_it(capsys: pytest.CaptureFixture[str]) -> None:
+    drivers = logging.getLogger("drivers")
+    before = drivers.level
+    drivers.setLevel(logging.DEBUG)
+    try:
+        assert main(["replay", str(SAMPLE), "--fast", "--end", "1"]) == 0
+        assert drivers.level == logging.DEBUG  # quietened for the replay only, not for what runs after it
+    finally:
+        drivers.setLevel(before)
+    capsys.readouterr()
 
 
 def test_a_changed_setting_shows_in_every_difference_and_exits_1(tmp_path: Path,

@@ -58,6 +58,8 @@ class Car:
     received: list[tuple[int, str, Any]] = field(default_factory=list)
     triggers: list[int] = field(default_factory=list)
     """recv_ns of every trigger-sensor scan the daemon was offered."""
+    held: list[int] = field(default_factory=list)
+    """recv_ns of the trigger scan of every cycle that made no decision (a stale input: a hold, not a loss)."""
 
     def pump(self) -> None:
         clock = SystemClock()
@@ -107,6 +109,15 @@ async def running_car(config: AppConfig, notifier: Notifier | None = None, keys:
             return is_trigger
 
         daemon.nav.offer = recording  # type: ignore[method-assign]
+        decide, recv = daemon.nav.decide, daemon.nav._recv_ns
+
+        def deciding(result: Any, wall_ns: int) -> Any:
+            outputs = decide(result, wall_ns)
+            if not result.decided and result.trigger in recv:
+                car.held.append(recv[result.trigger])
+            return outputs
+
+        daemon.nav.decide = deciding  # type: ignore[method-assign]
         rig.go(clock.monotonic_ns())
         await asyncio.to_thread(listener.open)
         yield car
@@ -134,12 +145,14 @@ async def test_a_decision_arrives_on_zenoh_for_every_trigger_scan() -> None:
     assert not by_scan - offered, f"decisions for scans never offered, or two from one scan: {by_scan - offered}"
     expected = Counter(t for t in car.triggers if start <= t <= end)
     assert expected.total() >= 50  # 2 s of a 50 Hz trigger
-    missing = (expected - by_scan).total()
+    # A cycle that held (an input past its freshness limit on a starved machine: no decision, by design) is
+    # counted by the daemon; its scan is accounted for, not lost.
+    missing = (expected - by_scan - Counter(car.held)).total()
     # A scan that arrives while the loop is busy is folded into the next cycle (latest wins): how many depends
     # on the machine's load, but each one is accounted for, replaced in the trigger sensor's mailbox before a
     # cycle took it, never lost.
     assert missing <= overwritten, f"{missing} of {expected.total()} trigger scans without a decision, " \
-                                   f"{overwritten} replaced"
+                                   f"{overwritten} replaced, {len(car.held)} cycles held"
     assert missing <= expected.total() // 2, f"{missing} of {expected.total()} trigger scans without a decision"
     # on a loaded machine a late LD-MRS scan (12.5 Hz) may now and then leave a decision degraded: it says so
     full = [d for d in decisions if d.status == "full"]

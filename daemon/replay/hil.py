@@ -205,6 +205,9 @@ class HilReplay:
             facts = recorded_ldmrs_facts(self.log.messages(topics=[topic]), channel)
             emulator = LdmrsEmulator(held, host="127.0.0.1", port=port, clock=self.clock,
                                      beam_tilt_rad=facts.beam_tilt_rad or 0.0, status=facts.status)
+            # the mirror side is the recording's: alternating it here would flip every elevation of a tilted
+            # beam whenever the number of held scans before the recorded ones is odd
+            emulator.recorded_mirror_side = True
             if facts.beam_tilt_rad is None:
                 self.report.notes.append(f"{name}: the log holds no beam tilt (no recorded start-up): the emulator "
                                          "says 0")

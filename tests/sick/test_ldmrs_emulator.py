@@ -89,3 +89,32 @@ def test_a_finite_source_ends_the_stream() -> None:
     emulator = LdmrsEmulator(SyntheticScans(count=1), clock=ManualClock(start_ns=10**9))
     assert len(stream(emulator)) == 1
     assert emulator.next_stream_bytes(emulator.clock.monotonic_ns()) is None
+
+
+class _Bodies:
+    """A scan source handing out given bodies in turn (as a HIL replay's recorded scans)."""
+
+    def __init__(self, bodies: list[bytes]) -> None:
+        self.bodies = list(bodies)
+
+    def next_scan(self, due_ns: int) -> bytes | None:
+        return self.bodies.pop(0) if self.bodies else None
+
+
+@pytest.mark.parametrize("recorded", [False, True])
+def test_the_mirror_side_alternates_unless_the_scans_carry_their_recorded_one(recorded: bool) -> None:
+    import numpy as np
+
+    from drivers.sick.ldmrs.scan import make_scan_body
+
+    sides = [True, True, False, True, False, False]  # as a recording may hold them after a hold of odd length
+    bodies = [make_scan_body(scan_number=i, layer=np.array([0]), angle_ticks=np.array([0]),
+                             distance_cm=np.array([1000]), scan_flags=L.SCAN_FLAG_MIRROR_REAR if rear else 0)
+              for i, rear in enumerate(sides)]
+    emulator = LdmrsEmulator(_Bodies(bodies), clock=ManualClock())  # type: ignore[arg-type]  # a test source
+    emulator.recorded_mirror_side = recorded
+    sent = []
+    for _ in sides:
+        (scan,) = [m for f, m in stream(emulator) if f.data_type == L.DATA_TYPE_SCAN]
+        sent.append(bool(scan.scan_flags & L.SCAN_FLAG_MIRROR_REAR))
+    assert sent == (sides if recorded else [i % 2 == 0 for i in range(len(sides))])

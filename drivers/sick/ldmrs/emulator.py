@@ -120,6 +120,9 @@ class LdmrsEmulator(DeviceEmulator):
         self._set_clock(power_on_s)
         self._scan_number = 0
         self._mirror_rear = False
+        self.recorded_mirror_side = False
+        """Keep each scan's own mirror side instead of alternating it: for scans replayed from a recording, whose
+        elevations (with a tilted beam) were measured on the side the recording says."""
 
     @property
     def parameters(self) -> ParameterMemory:
@@ -217,7 +220,10 @@ class LdmrsEmulator(DeviceEmulator):
             end = max(0.0, now - SEND_DELAY_S)
             start = max(0.0, end - SWEEP_FRACTION * self.period_s)
             self._scan_number = (self._scan_number + 1) & 0xFFFF
-            self._mirror_rear = not self._mirror_rear
+            if self.recorded_mirror_side and len(body) >= SCAN_HEADER.size:
+                self._mirror_rear = bool(SCAN_HEADER.unpack_from(body)[15] & L.SCAN_FLAG_MIRROR_REAR)
+            else:
+                self._mirror_rear = not self._mirror_rear
             body = restamp_scan_body(self._apply_settings(body), scan_number=self._scan_number,
                                      start_ntp=L.seconds_to_ntp(start), end_ntp=L.seconds_to_ntp(end),
                                      mirror_rear=self._mirror_rear)

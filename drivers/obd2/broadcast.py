@@ -2,8 +2,9 @@
 
 `BroadcastDecoder.feed(arbitration_id, data, recv_ns)` takes one received frame and returns a typed
 `BroadcastSample`, `None` for an id the DBC does not describe, or raises a `BroadcastFrameError` (wrong
-length, bad CRC: counted in `health`, values not used). No bus, no clock: the driver, replay and the
-benchmark all call the same method.
+length, bad CRC: counted in `health`, values not used). No bus, no clock. `signals(arbitration_id, data)` is
+`feed` without the sample: the same checks and counts, the decoded signals alone (read-only); the driver's
+listener, live and in replay, takes it (a sample and a copy of its signals per frame cost more than the rest).
 
 Most frames on the bus repeat the bytes of an earlier one (a gear, a pedal, a car standing still), so the
 decoder keeps the DBC decode of the last `MEMO_PER_ID` distinct payloads of each id: a repeated payload is
@@ -14,6 +15,7 @@ not decoded again. Only payloads that decoded are kept; the length, CRC and coun
 from __future__ import annotations
 
 from collections import Counter
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 import can
@@ -88,8 +90,8 @@ class BroadcastDecoder:
         """0: every frame is decoded (the straightforward path, for the tests and the benchmark)."""
         self._known: dict[int, tuple[Message, int, str, dict[bytes, dict[str, float]]]] = {
             frame_id: (message, message.length, message.name, {}) for frame_id, message in self._messages.items()}
-        """Per id: the DBC message, its length and name, and the memo (payload -> its decoded signals, never
-        handed out: each sample gets a copy)."""
+        """Per id: the DBC message, its length and name, and the memo (payload -> its decoded signals, handed
+        out read-only by `signals`; each sample gets a copy)."""
         self._last_counter: int | None = None
         self.health = BroadcastHealth()
 
@@ -103,11 +105,28 @@ class BroadcastDecoder:
         return sum(len(known[3]) for known in self._known.values())
 
     def feed_message(self, msg: can.Message, recv_ns: int) -> BroadcastSample | None:
-        if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id:
+        signals = self.message_signals(msg)
+        if signals is None:
             return None
-        return self.feed(msg.arbitration_id, msg.data, recv_ns)
+        return BroadcastSample(msg.arbitration_id, self._known[msg.arbitration_id][2], dict(signals), recv_ns)
 
     def feed(self, arbitration_id: int, data: bytes | bytearray, recv_ns: int) -> BroadcastSample | None:
+        signals = self.signals(arbitration_id, data)
+        if signals is None:
+            return None
+        return BroadcastSample(arbitration_id, self._known[arbitration_id][2], dict(signals), recv_ns)
+
+    def message_signals(self, msg: can.Message) -> Mapping[str, float] | None:
+        """`signals` of a python-can message: None for an error, remote or extended frame too."""
+        if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id:
+            return None
+        return self.signals(msg.arbitration_id, msg.data)
+
+    def signals(self, arbitration_id: int, data: bytes | bytearray) -> Mapping[str, float] | None:
+        """What `feed` checks, counts and decodes, without the sample: the decoder's own (memoised) signals,
+        to be read at once and neither kept nor changed; None for an id the DBC does not describe. The
+        driver's listener takes this path: a sample and a copy of its signals per frame are most of the
+        cost of a frame whose payload repeats."""
         known = self._known.get(arbitration_id)
         if known is None:
             return None
@@ -129,7 +148,7 @@ class BroadcastDecoder:
         elif arbitration_id == STEERING_ID:
             self._check_counter(data)  # the CRC of these bytes passed when they were decoded
         self.health.frames[arbitration_id] += 1
-        return BroadcastSample(arbitration_id, name, signals.copy(), recv_ns)
+        return signals
 
     def _decode(self, message: Message, data: bytes | bytearray) -> dict[str, float]:
         try:

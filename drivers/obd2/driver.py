@@ -51,16 +51,16 @@ class BroadcastListener(can.Listener):
         recv_ns = self.clock.monotonic_ns()
         if self.on_frame is not None:
             self.on_frame(msg, recv_ns)
-        try:
-            sample = self.decoder.feed_message(msg, recv_ns)
+        try:  # the checks and counts of `feed_message`, without building a sample per frame
+            signals = self.decoder.message_signals(msg)
         except FrameError as exc:
             self.bad_frames += 1
             self.last_error = str(exc)
             if self.bad_frames in (1, 10, 100) or self.bad_frames % 1000 == 0:
                 log.warning("broadcast frame error (%d so far): %s", self.bad_frames, exc)
             return
-        if sample is not None:
-            self.tracker.on_broadcast(sample)
+        if signals is not None:
+            self.tracker.on_signals(msg.arbitration_id, signals, recv_ns)
 
     def on_error(self, exc: Exception) -> None:
         self.last_error = f"bus error: {exc}"

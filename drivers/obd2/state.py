@@ -10,11 +10,12 @@ from `daemon.core.clock`) and, on `snapshot(now_ns)`, returns an immutable `Vehi
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass
 from enum import Enum
-from typing import Generic, NamedTuple, TypeVar
+from typing import Generic, TypeVar
 
-from daemon.core.clock import ns_to_seconds
+from daemon.core.clock import NS_PER_S, ns_to_seconds
 from daemon.core.config.schema import Freshness, Vehicle
 from drivers.obd2 import dbc
 from drivers.obd2.broadcast import BroadcastSample
@@ -109,13 +110,19 @@ class VehicleState:
                 "gear": self.gear.as_dict(), "raw": asdict(self.raw)}
 
 
-class _Last(NamedTuple):
-    value: object
-    recv_ns: int
+_Last = tuple[object, int]
+"""(value, receive time ns) of one input: a plain tuple, built on every frame (a NamedTuple costs many times
+more to build)."""
+
+
+_USED_IDS = frozenset((dbc.SPEED_FINE_ID, dbc.STEERING_ID, dbc.GEAR_ID, dbc.SPEED_ODOMETER_ID))
+"""The broadcast frames the state is made of (the others leave it as it is)."""
 
 
 class VehicleStateTracker:
-    """Keeps the last value of each input; `snapshot(now_ns)` applies the freshness limits."""
+    """Keeps the last value of each input; `snapshot(now_ns)` applies the freshness limits. A snapshot asked
+    again at the same `now_ns` with no input in between is the same (immutable) object: a replay's cycle, health
+    and dashboard often ask at one instant."""
 
     def __init__(self, vehicle: Vehicle, freshness: Freshness) -> None:
         self.vehicle = vehicle
@@ -126,38 +133,54 @@ class VehicleStateTracker:
         self._steering: _Last | None = None
         self._gear: _Last | None = None
         self._raw: dict[str, object] = {}
+        self._state: VehicleState | None = None
+        """The last snapshot, until an input comes in (each input method clears it)."""
+        self._state_obd = ""
+        """`obd_status` when `_state` was taken (quoted in a speed's reason)."""
         self.obd_status: str = "disabled"
         """Set by the OBD-II client (`ObdStatus.state`), quoted when OBD speed is missing."""
 
     # -- inputs
     def on_broadcast(self, sample: BroadcastSample) -> None:
-        signals, frame_id, raw = sample.signals, sample.frame_id, self._raw
+        self.on_signals(sample.frame_id, sample.signals, sample.recv_ns)
+
+    def on_signals(self, frame_id: int, signals: Mapping[str, float], recv_ns: int) -> None:
+        """`on_broadcast` without a sample (the driver's listener: `BroadcastDecoder.signals`); `signals` is
+        only read here, never kept."""
+        if frame_id not in _USED_IDS:
+            return
+        self._state = None  # first: a snapshot taken before must not outlive any change
+        raw = self._raw
         if frame_id == dbc.SPEED_FINE_ID:
             kmh = signals[dbc.SPEED_FINE]
-            self._speed_fine = _Last(kmh * KMH, sample.recv_ns)
+            self._speed_fine = (kmh * KMH, recv_ns)
             raw["speed_fine_kmh"] = kmh
         elif frame_id == dbc.STEERING_ID:
             deg = signals[dbc.STEERING_ANGLE]
-            self._steering = _Last(math.radians(deg), sample.recv_ns)
+            self._steering = (math.radians(deg), recv_ns)
             raw["steering_wheel_deg"] = deg
             raw["steering_wheel_rate_deg_s"] = signals[dbc.STEERING_RATE]
             raw["steering_counter"] = int(signals[dbc.STEERING_COUNTER])
         elif frame_id == dbc.GEAR_ID:
             code = int(signals[dbc.GEAR])
-            self._gear = _Last(code, sample.recv_ns)
+            self._gear = (code, recv_ns)
             raw["gear_code"] = code
         elif frame_id == dbc.SPEED_ODOMETER_ID:
             kmh = signals[dbc.SPEED_COARSE]
-            self._speed_coarse = _Last(kmh * KMH, sample.recv_ns)
+            self._speed_coarse = (kmh * KMH, recv_ns)
             raw["speed_coarse_kmh"] = kmh
             raw["odometer_km"] = int(signals[dbc.ODOMETER])
 
     def on_obd_speed(self, speed_mps: float, recv_ns: int) -> None:
-        self._speed_obd = _Last(speed_mps, recv_ns)
+        self._state = None
+        self._speed_obd = (speed_mps, recv_ns)
         self._raw.update(speed_obd_kmh=round(speed_mps / KMH, 3))
 
     # -- output
     def snapshot(self, now_ns: int) -> VehicleState:
+        state = self._state
+        if state is not None and state.time_ns == now_ns and self._state_obd is self.obd_status:
+            return state  # nothing came in since the last one, at this same instant: the same (immutable) state
         speed = self._speed(now_ns)
         steering = self._fresh(self._steering, now_ns, self.freshness.steering_s, Source.BROADCAST,
                                "steering-wheel angle (0x236)")
@@ -166,18 +189,18 @@ class VehicleStateTracker:
                            steering.recv_ns, steering.age_s)
         else:
             road = Reading(None, reason=steering.reason)
-        return VehicleState(now_ns, speed, steering, road, self._gear_reading(now_ns),
-                            RawValues(**self._raw))  # type: ignore[arg-type]  # the raw fields are typed per name
+        state = VehicleState(now_ns, speed, steering, road, self._gear_reading(now_ns),
+                             RawValues(**self._raw))  # type: ignore[arg-type]  # the raw fields are typed per name
+        self._state, self._state_obd = state, self.obd_status
+        return state
 
     def _speed(self, now_ns: int) -> Reading[float]:
         limit = self.freshness.speed_s
         candidates = ((self._speed_fine, Source.BROADCAST), (self._speed_obd, Source.OBD),
                       (self._speed_coarse, Source.BROADCAST_COARSE))
         for last, source in candidates:
-            age = self._age(last, now_ns, limit)
-            if age is not None:
-                assert last is not None  # a value has an age
-                return Reading(last.value, source, last.recv_ns, age)  # type: ignore[arg-type]  # speeds are floats
+            if last is not None and (age := _age(last[1], now_ns, limit)) is not None:
+                return Reading(last[0], source, last[1], age)  # type: ignore[arg-type]  # speeds are floats
         labels = ("broadcast fine speed (0x215)", f"OBD-II speed (PID 0x0D, OBD {self.obd_status})",
                   "broadcast coarse speed (0x412)")
         reasons = [self._fresh(last, now_ns, limit, source, label).reason
@@ -186,32 +209,29 @@ class VehicleStateTracker:
 
     def _gear_reading(self, now_ns: int) -> Reading[Gear]:
         last, limit = self._gear, self.freshness.gear_s
-        age = self._age(last, now_ns, limit)
+        age = None if last is None else _age(last[1], now_ns, limit)
         if last is None or age is None:
             return self._fresh(last, now_ns, limit, Source.BROADCAST, "gear (0x418)")
-        code = int(last.value)  # type: ignore[call-overload]  # gear codes are stored as int
+        code = int(last[0])  # type: ignore[call-overload]  # gear codes are stored as int
         gear = Gear.from_raw(code)
         if gear is None:
             why = ("gear reads invalid (0xFF: key off)" if code == GEAR_INVALID_RAW
                    else f"unknown gear code 0x{code:02X}")
-            return Reading(None, Source.BROADCAST, last.recv_ns, age, why)
-        return Reading(gear, Source.BROADCAST, last.recv_ns, age)
+            return Reading(None, Source.BROADCAST, last[1], age, why)
+        return Reading(gear, Source.BROADCAST, last[1], age)
 
     @staticmethod
-    def _age(last: _Last | None, now_ns: int, limit_s: float) -> float | None:
-        """The age in s of a value within its freshness limit; None for a stale or missing one."""
-        if last is None:
-            return None
-        age = ns_to_seconds(now_ns - last.recv_ns)
-        return None if age > limit_s else max(0.0, age)
-
-    @classmethod
-    def _fresh(cls, last: _Last | None, now_ns: int, limit_s: float, source: Source, label: str) -> Reading:
+    def _fresh(last: _Last | None, now_ns: int, limit_s: float, source: Source, label: str) -> Reading:
         if last is None:
             return Reading(None, reason=f"{label}: never received")
-        age = cls._age(last, now_ns, limit_s)
+        age = _age(last[1], now_ns, limit_s)
         if age is None:
-            return Reading(None, reason=f"{label}: {ns_to_seconds(now_ns - last.recv_ns):.3f} s old "
+            return Reading(None, reason=f"{label}: {ns_to_seconds(now_ns - last[1]):.3f} s old "
                                         f"(limit {limit_s:g} s)")
-        return Reading(last.value, source, last.recv_ns, age)
+        return Reading(last[0], source, last[1], age)
 
+
+def _age(recv_ns: int, now_ns: int, limit_s: float) -> float | None:
+    """The age in s of a value received at `recv_ns`, if within its freshness limit; None for a stale one."""
+    age = (now_ns - recv_ns) / NS_PER_S  # ns_to_seconds, inlined: a snapshot takes up to five ages
+    return None if age > limit_s else (age if age > 0.0 else 0.0)  # max(0.0, age), without the call

@@ -4,14 +4,16 @@ from __future__ import annotations
 
 import math
 
+import can
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from daemon.core.clock import seconds_to_ns
+from daemon.core.clock import ManualClock, seconds_to_ns
 from daemon.core.config.schema import Freshness, Vehicle
 from drivers.obd2 import dbc
 from drivers.obd2.broadcast import BroadcastDecoder, BroadcastEncoder
+from drivers.obd2.driver import BroadcastListener
 from drivers.obd2.errors import BroadcastFrameError, CrcError
 from drivers.obd2.state import GEAR_RAW, Gear, Source, VehicleStateTracker
 
@@ -233,3 +235,67 @@ def test_a_reading_is_fresh_up_to_its_limit_with_its_age_and_stale_after_it() ->
     assert (stale.source, stale.recv_ns, stale.age_s) == (None, None, None)
     early = t.snapshot(299 * MS).gear  # a frame stamped after `now` (another clock's stamp): age 0, not negative
     assert early.value is Gear.D and early.age_s == 0.0
+
+
+# ------------------------------------------------------------------------- the listener's path, no sample
+@settings(max_examples=200, deadline=None)
+@given(frames=st.lists(st.tuples(st.sampled_from([0x200, 0x208, 0x210, 0x215, 0x236, 0x412, 0x418, 0x7E8]),
+                                 st.one_of(st.sampled_from(_PAYLOADS), st.binary(max_size=8))), max_size=60))
+def test_signals_give_what_feed_gives_with_the_same_counts(frames: list[tuple[int, bytes]]) -> None:
+    """`signals` (the listener's path) and `feed`: the same values, errors and counts, frame by frame."""
+    bare, sampled = BroadcastDecoder(DB), BroadcastDecoder(DB)
+    for i, (frame_id, data) in enumerate(frames):
+        try:
+            signals: object = bare.signals(frame_id, data)
+        except BroadcastFrameError as exc:
+            signals = type(exc), str(exc)
+        outcome = _outcome(sampled, frame_id, data, i)
+        expected = getattr(outcome, "signals", outcome)
+        assert (dict(signals) if isinstance(signals, dict) else signals) == expected
+    assert bare.health == sampled.health
+
+
+def test_the_listener_updates_the_state_and_counts_bad_frames_without_samples() -> None:
+    clock = ManualClock(0)
+    decoder, state = BroadcastDecoder(DB), VehicleStateTracker(Vehicle(), Freshness())
+    listener = BroadcastListener(decoder, state, clock)
+    frame = can.Message(arbitration_id=0x215, is_extended_id=False, data=ENC.encode(0x215, {dbc.SPEED_FINE: 36.0}))
+    clock.set(5 * MS)
+    listener.on_message_received(frame)
+    bad = bytearray(steering(10.0, 0))
+    bad[7] ^= 0x01
+    listener.on_message_received(can.Message(arbitration_id=0x236, is_extended_id=False, data=bad))
+    for ignored in (can.Message(arbitration_id=0x215, is_extended_id=True, data=frame.data),
+                    can.Message(arbitration_id=0x215, is_extended_id=False, is_remote_frame=True, dlc=8),
+                    can.Message(arbitration_id=0x215, is_extended_id=False, is_error_frame=True, data=frame.data)):
+        listener.on_message_received(ignored)
+    assert listener.bad_frames == 1 and "CRC" in (listener.last_error or "")
+    assert decoder.health.frames == {0x215: 1} and decoder.health.crc_errors == 1
+    speed = state.snapshot(6 * MS).speed
+    assert (speed.value, speed.recv_ns) == (pytest.approx(10.0), 5 * MS)
+
+
+def test_a_snapshot_is_taken_again_after_any_input_even_at_the_same_instant() -> None:
+    """The last snapshot is kept for the same `now_ns` while nothing came in: every input, and a change of
+    `obd_status`, must show in the next one."""
+    t = tracker()
+    first = t.snapshot(10 * MS)
+    assert t.snapshot(10 * MS) is first and first.speed.value is None
+    assert t.snapshot(11 * MS).time_ns == 11 * MS
+    t.obd_status = "unsupported"
+    assert "OBD unsupported" in t.snapshot(11 * MS).speed.reason  # type: ignore[operator]
+    feed(t, 0x215, {dbc.SPEED_FINE: 36.0}, 11)
+    assert t.snapshot(11 * MS).speed.value == pytest.approx(10.0)
+    feed(t, 0x215, {dbc.SPEED_FINE: 72.0}, 11)  # the same instant, a new value
+    assert t.snapshot(11 * MS).speed.value == pytest.approx(20.0)
+    kept = t.snapshot(11 * MS)
+    feed(t, 0x200, {}, 11)  # a frame the state does not use changes nothing
+    assert t.snapshot(11 * MS) is kept
+    feed(t, 0x236, {dbc.STEERING_ANGLE: 90.0}, 11, counter=3)
+    feed(t, 0x418, {dbc.GEAR: GEAR_RAW[Gear.R]}, 11)
+    feed(t, 0x412, {dbc.SPEED_COARSE: 10}, 11)
+    after = t.snapshot(11 * MS)
+    assert after.steering_wheel_angle.value == pytest.approx(math.radians(90.0)) and after.gear.value is Gear.R
+    assert (after.raw.steering_counter, after.raw.speed_coarse_kmh) == (3, 10)
+    t.on_obd_speed(5.0, 11 * MS)
+    assert t.snapshot(11 * MS).raw.speed_obd_kmh == 18.0

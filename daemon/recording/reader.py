@@ -77,6 +77,7 @@ _KINDS = {LIDAR_ENCODING: "lidar", CAN_ENCODING: "can", JSON_ENCODING: "json"}
 _Row = tuple[int, int, int, int, bytes]
 """A message record of a chunk as the reader keeps it: channel id, sequence, log time, publish time, data (the
 fields of mcap's `Message`, without building one for each of tens of thousands of messages a second)."""
+_new_tuple = tuple.__new__
 
 
 @dataclass(frozen=True)
@@ -105,7 +106,8 @@ class ChannelInfo:
             return lambda row: LidarChunk(sensor, row[2], row[4], row[1], direction)
         if kind == "can" and "bus" in metadata:
             bus = metadata["bus"]
-            return lambda row: CanFrame(bus, row[2], decode_can(row[4], bus))
+            # tuple.__new__, as NamedTuple's own `_make`: its generated __new__ is a third of a CAN row's cost
+            return lambda row: _new_tuple(CanFrame, (bus, row[2], decode_can(row[4], bus)))
         if kind == "json":
             topic = self.topic
             return lambda row: JsonRecord(topic, row[2], row[4])

@@ -115,6 +115,9 @@ _Last = tuple[object, int]
 more to build)."""
 
 
+_BROADCAST, _OBD, _COARSE = Source.BROADCAST, Source.OBD, Source.BROADCAST_COARSE
+"""The sources, looked up once: an enum member's lookup costs a fifth of a microsecond (Python 3.11), and a
+snapshot takes five."""
 _USED_IDS = frozenset((dbc.SPEED_FINE_ID, dbc.STEERING_ID, dbc.GEAR_ID, dbc.SPEED_ODOMETER_ID))
 """The broadcast frames the state is made of (the others leave it as it is)."""
 
@@ -182,7 +185,7 @@ class VehicleStateTracker:
         if state is not None and state.time_ns == now_ns and self._state_obd is self.obd_status:
             return state  # nothing came in since the last one, at this same instant: the same (immutable) state
         speed = self._speed(now_ns)
-        steering = self._fresh(self._steering, now_ns, self.freshness.steering_s, Source.BROADCAST,
+        steering = self._fresh(self._steering, now_ns, self.freshness.steering_s, _BROADCAST,
                                "steering-wheel angle (0x236)")
         if steering.value is not None:
             road = Reading(self.vehicle.road_wheel_from_steering_wheel(steering.value), steering.source,
@@ -196,8 +199,7 @@ class VehicleStateTracker:
 
     def _speed(self, now_ns: int) -> Reading[float]:
         limit = self.freshness.speed_s
-        candidates = ((self._speed_fine, Source.BROADCAST), (self._speed_obd, Source.OBD),
-                      (self._speed_coarse, Source.BROADCAST_COARSE))
+        candidates = ((self._speed_fine, _BROADCAST), (self._speed_obd, _OBD), (self._speed_coarse, _COARSE))
         for last, source in candidates:
             if last is not None and (age := _age(last[1], now_ns, limit)) is not None:
                 return Reading(last[0], source, last[1], age)  # type: ignore[arg-type]  # speeds are floats
@@ -211,14 +213,14 @@ class VehicleStateTracker:
         last, limit = self._gear, self.freshness.gear_s
         age = None if last is None else _age(last[1], now_ns, limit)
         if last is None or age is None:
-            return self._fresh(last, now_ns, limit, Source.BROADCAST, "gear (0x418)")
+            return self._fresh(last, now_ns, limit, _BROADCAST, "gear (0x418)")
         code = int(last[0])  # type: ignore[call-overload]  # gear codes are stored as int
-        gear = Gear.from_raw(code)
+        gear = _GEAR_CODES.get(code)  # Gear.from_raw
         if gear is None:
             why = ("gear reads invalid (0xFF: key off)" if code == GEAR_INVALID_RAW
                    else f"unknown gear code 0x{code:02X}")
-            return Reading(None, Source.BROADCAST, last[1], age, why)
-        return Reading(gear, Source.BROADCAST, last[1], age)
+            return Reading(None, _BROADCAST, last[1], age, why)
+        return Reading(gear, _BROADCAST, last[1], age)
 
     @staticmethod
     def _fresh(last: _Last | None, now_ns: int, limit_s: float, source: Source, label: str) -> Reading:

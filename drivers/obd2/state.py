@@ -119,7 +119,7 @@ _BROADCAST, _OBD, _COARSE = Source.BROADCAST, Source.OBD, Source.BROADCAST_COARS
 """The sources, looked up once: an enum member's lookup costs a fifth of a microsecond (Python 3.11), and a
 snapshot takes five."""
 _USED_IDS = frozenset((dbc.SPEED_FINE_ID, dbc.STEERING_ID, dbc.GEAR_ID, dbc.SPEED_ODOMETER_ID))
-"""The broadcast frames the state is made of (the others leave it as it is)."""
+"""The broadcast frames the state is made of (`on_signals` returns at once for the others)."""
 
 
 class VehicleStateTracker:
@@ -136,10 +136,13 @@ class VehicleStateTracker:
         self._steering: _Last | None = None
         self._gear: _Last | None = None
         self._raw: dict[str, object] = {}
-        self._state: VehicleState | None = None
-        """The last snapshot, until an input comes in (each input method clears it)."""
-        self._state_obd = ""
-        """`obd_status` when `_state` was taken (quoted in a speed's reason)."""
+        self._inputs = 0
+        """Inputs taken so far: each input method counts one once it has changed what it changes."""
+        self._kept: tuple[VehicleState, int, str] | None = None
+        """The last snapshot, with `_inputs` and `obd_status` (quoted in a speed's reason) read as it began. A
+        count the inputs raise last, read first, rather than a flag they clear: a frame taken by python-can's
+        notifier thread (a bus without a descriptor) while the loop builds a snapshot never leaves that one
+        kept as if it had seen the frame."""
         self.obd_status: str = "disabled"
         """Set by the OBD-II client (`ObdStatus.state`), quoted when OBD speed is missing."""
 
@@ -152,38 +155,40 @@ class VehicleStateTracker:
         only read here, never kept."""
         if frame_id not in _USED_IDS:
             return
-        self._state = None  # first: a snapshot taken before must not outlive any change
         raw = self._raw
-        if frame_id == dbc.SPEED_FINE_ID:
-            kmh = signals[dbc.SPEED_FINE]
-            self._speed_fine = (kmh * KMH, recv_ns)
-            raw["speed_fine_kmh"] = kmh
-        elif frame_id == dbc.STEERING_ID:
-            deg = signals[dbc.STEERING_ANGLE]
-            self._steering = (math.radians(deg), recv_ns)
-            raw["steering_wheel_deg"] = deg
-            raw["steering_wheel_rate_deg_s"] = signals[dbc.STEERING_RATE]
-            raw["steering_counter"] = int(signals[dbc.STEERING_COUNTER])
-        elif frame_id == dbc.GEAR_ID:
-            code = int(signals[dbc.GEAR])
-            self._gear = (code, recv_ns)
-            raw["gear_code"] = code
-        elif frame_id == dbc.SPEED_ODOMETER_ID:
-            kmh = signals[dbc.SPEED_COARSE]
-            self._speed_coarse = (kmh * KMH, recv_ns)
-            raw["speed_coarse_kmh"] = kmh
-            raw["odometer_km"] = int(signals[dbc.ODOMETER])
+        try:
+            if frame_id == dbc.SPEED_FINE_ID:
+                kmh = signals[dbc.SPEED_FINE]
+                self._speed_fine = (kmh * KMH, recv_ns)
+                raw["speed_fine_kmh"] = kmh
+            elif frame_id == dbc.STEERING_ID:
+                deg = signals[dbc.STEERING_ANGLE]
+                self._steering = (math.radians(deg), recv_ns)
+                raw["steering_wheel_deg"] = deg
+                raw["steering_wheel_rate_deg_s"] = signals[dbc.STEERING_RATE]
+                raw["steering_counter"] = int(signals[dbc.STEERING_COUNTER])
+            elif frame_id == dbc.GEAR_ID:
+                code = int(signals[dbc.GEAR])
+                self._gear = (code, recv_ns)
+                raw["gear_code"] = code
+            elif frame_id == dbc.SPEED_ODOMETER_ID:
+                kmh = signals[dbc.SPEED_COARSE]
+                self._speed_coarse = (kmh * KMH, recv_ns)
+                raw["speed_coarse_kmh"] = kmh
+                raw["odometer_km"] = int(signals[dbc.ODOMETER])
+        finally:
+            self._inputs += 1  # last, even after a failure part way (see `_kept`)
 
     def on_obd_speed(self, speed_mps: float, recv_ns: int) -> None:
-        self._state = None
         self._speed_obd = (speed_mps, recv_ns)
         self._raw.update(speed_obd_kmh=round(speed_mps / KMH, 3))
+        self._inputs += 1  # last (see `_kept`)
 
     # -- output
     def snapshot(self, now_ns: int) -> VehicleState:
-        state = self._state
-        if state is not None and state.time_ns == now_ns and self._state_obd is self.obd_status:
-            return state  # nothing came in since the last one, at this same instant: the same (immutable) state
+        kept, inputs, obd_status = self._kept, self._inputs, self.obd_status
+        if kept is not None and kept[0].time_ns == now_ns and kept[1] == inputs and kept[2] is obd_status:
+            return kept[0]  # nothing came in since the last one, at this same instant: the same (immutable) state
         speed = self._speed(now_ns)
         steering = self._fresh(self._steering, now_ns, self.freshness.steering_s, _BROADCAST,
                                "steering-wheel angle (0x236)")
@@ -194,7 +199,7 @@ class VehicleStateTracker:
             road = Reading(None, reason=steering.reason)
         state = VehicleState(now_ns, speed, steering, road, self._gear_reading(now_ns),
                              RawValues(**self._raw))  # type: ignore[arg-type]  # the raw fields are typed per name
-        self._state, self._state_obd = state, self.obd_status
+        self._kept = (state, inputs, obd_status)
         return state
 
     def _speed(self, now_ns: int) -> Reading[float]:

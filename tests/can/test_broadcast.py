@@ -299,3 +299,21 @@ def test_a_snapshot_is_taken_again_after_any_input_even_at_the_same_instant() ->
     assert (after.raw.steering_counter, after.raw.speed_coarse_kmh) == (3, 10)
     t.on_obd_speed(5.0, 11 * MS)
     assert t.snapshot(11 * MS).raw.speed_obd_kmh == 18.0
+
+
+def test_a_frame_taken_while_a_snapshot_is_built_shows_in_the_next_one_at_that_instant(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """A bus without a descriptor is read by python-can's thread: a frame may come in part way through a
+    snapshot on the loop. That snapshot may miss it, the next one at the same instant may not."""
+    t = tracker()
+    feed(t, 0x215, {dbc.SPEED_FINE: 36.0}, 0)
+    gear_reading = t._gear_reading
+
+    def frame_arrives(now_ns: int) -> object:
+        monkeypatch.undo()
+        feed(t, 0x215, {dbc.SPEED_FINE: 72.0}, 1)
+        return gear_reading(now_ns)
+
+    monkeypatch.setattr(t, "_gear_reading", frame_arrives)
+    assert t.snapshot(5 * MS).speed.value == pytest.approx(10.0)  # built from the frame before
+    assert t.snapshot(5 * MS).speed.value == pytest.approx(20.0)

@@ -21,6 +21,7 @@ from planner import kernels
 from planner.attractor import AttractorPose
 from planner.errors import AttractorError, PlannerInputError
 from planner.hypotheses import HypothesisSet, speed_length
+from planner.records import construct
 from planner.result import PlanResult
 
 _KERNELS = {"swept": kernels.evaluate_swept, "thesis": kernels.evaluate_thesis}
@@ -102,9 +103,10 @@ class ArcPlanner:
         self._params = np.array([weights.dap, weights.adap, weights.dlo, self.config.dap_norm_m,
                                  self.config.dlo_norm_m, self.config.lane_crossing_factor])
         self._curvature = np.array(self.hypotheses.curvature)  # writable: the type the kernels are warmed for
-        self._lengths = np.empty(count)
-        self._nodes = np.empty((count, nodes, 3))
-        self._terms = np.empty((count, kernels.COLUMNS))
+        # Each plan's lengths, nodes and terms are new arrays the kernel fills and the result then owns (frozen):
+        # no copy per cycle, and a result stays valid after later cycles.
+        self._nodes_shape = (count, nodes, 3)
+        self._terms_shape = (count, kernels.COLUMNS)
         self._attractor = np.empty(3)
         # one-hypothesis buffers for checking the smoothed steering angle
         self._one_curvature = np.empty(1)
@@ -139,7 +141,7 @@ class ArcPlanner:
                 points = obstacle_array(ahead)
                 segments = lane_segments(polylines).array
                 for angle in (0.0, 0.1):  # straight into `ahead` (blocked), and a turn
-                    self._angle_is_free(angle, 0, points, segments, 5.0)
+                    self._angle_is_free(angle, 10.0, points, segments, 5.0)
         finally:
             self._kernel = own_kernel
             self._history.clear()
@@ -170,11 +172,21 @@ class ArcPlanner:
         else:
             segments = lane_segments(lane_lines).array if len(lane_lines) else _NO_SEGMENTS
         speed = abs(float(speed_mps)) if math.isfinite(speed_mps) else 0.0
-        self.hypotheses.lengths(speed, out=self._lengths)
-        self._attractor[:] = (goal.x, goal.y, goal.heading)
-        chosen, min_dist = self._kernel(points, self._curvature, self._lengths, self._geometry,
-                                        self._attractor, self._params, segments, self._nodes, self._terms)
-        return self._decide(int(chosen), float(min_dist), points, segments, speed, goal)
+        nominal = self.hypotheses.nominal_length(speed)
+        lengths = np.minimum(self.hypotheses.half_circle, nominal)  # as HypothesisSet.lengths
+        nodes = np.empty(self._nodes_shape)
+        terms = np.empty(self._terms_shape)
+        attractor = self._attractor
+        attractor[0] = goal.x  # element writes: a slice assignment converts its tuple first
+        attractor[1] = goal.y
+        attractor[2] = goal.heading
+        chosen, min_dist = self._kernel(points, self._curvature, lengths, self._geometry, attractor, self._params,
+                                        segments, nodes, terms)
+        clamped = lengths < nominal
+        for array in (lengths, clamped, nodes, terms):
+            array.setflags(write=False)
+        return self._decide(int(chosen), float(min_dist), points, segments, speed, goal, lengths, clamped, nodes,
+                            terms)
 
     def _resolve_attractor(self, attractor: AttractorPose | None,
                            route: tuple[tuple[float, float], tuple[float, float]] | None) -> AttractorPose:
@@ -189,7 +201,8 @@ class ArcPlanner:
         return self._fixed_goal
 
     def _decide(self, chosen: int, min_dist: float, points: np.ndarray, segments: np.ndarray, speed: float,
-                goal: AttractorPose) -> PlanResult:
+                goal: AttractorPose, lengths: np.ndarray, clamped: np.ndarray, nodes: np.ndarray,
+                terms: np.ndarray) -> PlanResult:
         angles = self.hypotheses.angles
         reason = None
         smoothed = blocked = False
@@ -197,43 +210,38 @@ class ArcPlanner:
             self._history.clear()
             steering: float | None = None
             advised_speed = 0.0
-            reason = self._no_free_path_reason(min_dist)
+            reason = self._no_free_path_reason(min_dist, terms)
         else:
             steering = float(angles[chosen])
             self._history.append(steering)
             mean = sum(self._history) / len(self._history)
             if len(self._history) > 1 and abs(mean - steering) > SMOOTHING_TOLERANCE_RAD:
-                if self._angle_is_free(mean, chosen, points, segments, speed):
+                if self._angle_is_free(mean, float(lengths[chosen]), points, segments, speed):
                     steering, smoothed = mean, True
                 else:
                     blocked = True
                     self._history.clear()
                     self._history.append(steering)
             advised_speed = self._speed_advice(steering)
-        return PlanResult(
-            mode=self.mode, speed_mps=speed, attractor=goal, angles=angles, curvature=self.hypotheses.curvature,
-            lengths_m=_frozen_copy(self._lengths), clamped=self._clamped(speed),
-            nodes=_frozen_copy(self._nodes), terms=_frozen_copy(self._terms),
+        return construct(
+            PlanResult, mode=self.mode, speed_mps=speed, attractor=goal, angles=angles,
+            curvature=self.hypotheses.curvature, lengths_m=lengths, clamped=clamped, nodes=nodes, terms=terms,
             chosen_index=None if chosen < 0 else chosen, advised_road_wheel_angle=steering, smoothed=smoothed,
             smoothing_blocked=blocked, advised_speed_mps=advised_speed, min_dist_to_obstacles_m=min_dist,
             reason=reason)
-
-    def _clamped(self, speed: float) -> np.ndarray:
-        clamped = self._lengths < self.hypotheses.nominal_length(speed)
-        clamped.setflags(write=False)
-        return clamped
 
     def _one_curvature_of(self, angle: float) -> np.ndarray:
         self._one_curvature[0] = 0.0 if angle == 0.0 else math.tan(angle) / self.vehicle.wheelbase_m
         return self._one_curvature
 
-    def _angle_is_free(self, angle: float, chosen: int, points: np.ndarray, segments: np.ndarray,
+    def _angle_is_free(self, angle: float, chosen_length: float, points: np.ndarray, segments: np.ndarray,
                        speed: float) -> bool:
-        """Collision-check an arbitrary steering angle in this mode (the smoothed mean is not a hypothesis)."""
+        """Collision-check an arbitrary steering angle in this mode (the smoothed mean is not a hypothesis);
+        `chosen_length` is the chosen hypothesis's planned length (the per-hypothesis policy's length)."""
         curvature = self._one_curvature_of(angle)
         policy = self.config.length
         nominal = (speed_length(speed, policy) if policy.policy == "speed" else
-                   policy.fixed_m if policy.policy == "fixed" else float(self._lengths[chosen]))
+                   policy.fixed_m if policy.policy == "fixed" else chosen_length)
         limit = math.inf if curvature[0] == 0.0 else math.pi / abs(curvature[0])
         self._one_length[0] = min(nominal, limit)
         self._kernel(points, curvature, self._one_length, self._geometry, self._attractor, self._params, segments,
@@ -258,8 +266,8 @@ class ArcPlanner:
         fraction = min(1.0, abs(steering) / self.vehicle.max_road_wheel_angle)
         return advice.straight_mps + (advice.full_lock_mps - advice.straight_mps) * fraction
 
-    def _no_free_path_reason(self, min_dist: float) -> str:
-        first = self._terms[:, kernels.FIRST_OBSTACLE]
+    def _no_free_path_reason(self, min_dist: float, terms: np.ndarray) -> str:
+        first = terms[:, kernels.FIRST_OBSTACLE]
         count = len(self.hypotheses)
         if np.all(first == 0.0):
             where = "an obstacle is inside the footprint at the current pose"
@@ -269,9 +277,3 @@ class ArcPlanner:
                      f"at {math.degrees(float(self.hypotheses.angles[longest])):+.1f} deg")
         return (f"no free path: all {count} hypotheses collide ({self.mode} mode): {where}; "
                 f"clearance at the current pose {min_dist:.2f} m")
-
-
-def _frozen_copy(array: np.ndarray) -> np.ndarray:
-    copy = array.copy()
-    copy.setflags(write=False)
-    return copy

@@ -24,7 +24,7 @@ import math
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from functools import cached_property
-from typing import Literal, TypeVar
+from typing import Literal
 
 import numpy as np
 
@@ -32,9 +32,8 @@ from daemon.core.config.schema import AppConfig, Fusion, Sensor, Vehicle
 from daemon.core.jit import njit
 from planner.azimuth import AzimuthBins, nearest_per_bin
 from planner.frames import VehicleMotion, mounting_transform, planar_inverse, pose_change
+from planner.records import construct
 from planner.scans import FLAG_BITS, PointScan, PolarScan, Scan
-
-_T = TypeVar("_T")
 
 
 class Reason(enum.IntEnum):
@@ -488,22 +487,12 @@ class ScanFuser:
         all_src = obs_src[:n_obs]
         if not reduced:
             points_xy, points_src = all_xy, all_src
-        report = _construct(FusionReport, plan_ns=plan_ns, sensor_names=self.sensors, statuses=tuple(statuses),
+        report = construct(FusionReport, plan_ns=plan_ns, sensor_names=self.sensors, statuses=tuple(statuses),
                             ages_s=tuple(ages), received=tuple(received), counts=counts, motion=motion,
                             points_before_reduction=n_obs, points_after_reduction=int(points_xy.shape[0]),
                             unknown_sensors=unknown)
-        return _construct(FusedCloud, plan_ns=plan_ns, sensors=self.sensors, points_xy=points_xy,
+        return construct(FusedCloud, plan_ns=plan_ns, sensors=self.sensors, points_xy=points_xy,
                           points_sensor=points_src, all_points_xy=all_xy, all_points_sensor=all_src,
                           ray_end_xy=ray_xy[:n_ray], ray_sensor=ray_src[:n_ray], ray_reason=ray_reason[:n_ray],
                           origins_xy=origins, headings_rad=headings, reduction_centre_xy=self.reduction_centre_xy,
                           report=report)
-
-
-def _construct(cls: type[_T], **fields: object) -> _T:
-    """Build a frozen dataclass without its per-field `object.__setattr__` (3 us for 13 fields, every cycle).
-
-    Only for the classes of this module, called with every field by name; the fields are still frozen after.
-    """
-    instance = cls.__new__(cls)
-    instance.__dict__.update(fields)
-    return instance

@@ -13,7 +13,7 @@ measured (the driver's best estimate; the receive time when it has nothing bette
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, TypeVar
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -26,6 +26,7 @@ from daemon.core.lidars import (
     LDMRS_FLAGS,
 )
 from planner.errors import ScanError
+from planner.records import construct
 
 # LD-MRS point flags (byte 1 of a point record). Other bits occur on the wire and carry no meaning here.
 FLAG_TRANSPARENT = LDMRS_FLAG_TRANSPARENT
@@ -56,18 +57,6 @@ def _frozen(array: npt.ArrayLike, dtype: type, name: str, sensor: str) -> np.nda
 _FLOAT64 = np.dtype(np.float64)
 _BOOL = np.dtype(np.bool_)
 _UINT8 = np.dtype(np.uint8)
-
-
-_set = object.__setattr__  # how a frozen dataclass sets its own fields
-_S = TypeVar("_S")
-
-
-def _held(cls: type[_S], **fields: object) -> _S:
-    """An instance of the frozen scan class `cls` over `fields` as given (every field, already valid)."""
-    scan = object.__new__(cls)
-    for name, value in fields.items():
-        _set(scan, name, value)
-    return scan
 
 
 def _owns_frozen(array: object, dtype: np.dtype[Any]) -> bool:
@@ -116,7 +105,8 @@ class PolarScan:
         if (_owns_frozen(ranges_m, _FLOAT64) and _owns_frozen(angles_rad, _FLOAT64) and _owns_frozen(valid, _BOOL)
                 and ranges_m.ndim == 1 and angles_rad.shape == ranges_m.shape and valid.shape == ranges_m.shape
                 and type(stamp_ns) is int):
-            return _held(cls, sensor=sensor, ranges_m=ranges_m, angles_rad=angles_rad, valid=valid, stamp_ns=stamp_ns)
+            return construct(cls, sensor=sensor, ranges_m=ranges_m, angles_rad=angles_rad, valid=valid,
+                             stamp_ns=stamp_ns)
         return cls(sensor, ranges_m, angles_rad, valid, stamp_ns)
 
     def __len__(self) -> int:
@@ -169,7 +159,7 @@ class PointScan:
                 and (layer is None or (_owns_frozen(layer, _UINT8) and layer.shape == flags.shape))
                 and xyz_m.ndim == 2 and xyz_m.shape[1] == 3 and flags.shape == (xyz_m.shape[0],)
                 and valid.shape == flags.shape and type(stamp_ns) is int):
-            return _held(cls, sensor=sensor, xyz_m=xyz_m, flags=flags, valid=valid, stamp_ns=stamp_ns, layer=layer)
+            return construct(cls, sensor=sensor, xyz_m=xyz_m, flags=flags, valid=valid, stamp_ns=stamp_ns, layer=layer)
         return cls(sensor, xyz_m, flags, valid, stamp_ns, layer)
 
     def __len__(self) -> int:

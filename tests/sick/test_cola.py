@@ -15,6 +15,7 @@ from drivers.sick.errors import ChecksumError, DecodeError, ProtocolError
 from drivers.sick.lms import telegrams as T
 from drivers.sick.lms.fields import ColaAReader, parse_cola_a_int
 from drivers.sick.lms.framing import ColaAFramer, ColaBFramer, Frame, frame, frame_cola_b, make_framer, xor_checksum
+from drivers.sick.lms.kernels import xor_fold
 
 FRAMINGS = ("cola-a", "cola-b")
 
@@ -51,6 +52,29 @@ def test_xor_checksum_matches_a_plain_fold() -> None:
     for b in data:
         expected ^= b
     assert xor_checksum(data) == expected and xor_checksum(b"") == 0
+
+
+@given(st.binary(max_size=3000))
+def test_the_clients_compiled_checksum_equals_numpys(data: bytes) -> None:
+    assert xor_fold(data) == xor_checksum(data)
+
+
+def test_a_framer_with_the_compiled_checksum_frames_and_rejects_as_the_default() -> None:
+    good, bad = frame_cola_b(b"sRA STlms 7"), bytearray(frame_cola_b(b"sRA STlms 8"))
+    bad[-1] ^= 0x40
+    for checksum in (xor_checksum, xor_fold):
+        framer = make_framer("cola-b", checksum=checksum)
+        framer.feed(bytes(bad) + good)  # the bad one by the fast path, then the general one words the error
+        frames, errors = drain(framer)
+        assert [f.payload for f in frames] == [b"sRA STlms 7"]
+        assert len(errors) == 1 and isinstance(errors[0], ChecksumError) and "checksum 0x" in str(errors[0])
+
+
+def test_the_scan_client_frames_with_the_compiled_checksum() -> None:
+    from drivers.sick.lms.client import LmsClient
+
+    client = LmsClient("127.0.0.1", framing="cola-b", name="front")
+    assert isinstance(client.framer, ColaBFramer) and client.framer.checksum is xor_fold
 
 
 # ------------------------------------------------------------------------------------------ framing

@@ -50,6 +50,7 @@ from drivers.sick.link import Connection, SensorLink
 from drivers.sick.lms import scan as lms_scan
 from drivers.sick.lms import telegrams as T
 from drivers.sick.lms.framing import Frame, Framing, make_framer
+from drivers.sick.lms.kernels import xor_fold
 from drivers.sick.lms.scan import LmsScan
 from drivers.sick.lms.setup import LmsSetup, lms_settings
 from drivers.sick.settings import Reconciler
@@ -110,7 +111,7 @@ class LmsClient(SensorLink[LmsScan]):
         """SetAccessMode, the first request of a connection, is resent this often until answered (None: never)."""
         self.ready_timeout_s = ready_timeout_s
         self.ready_poll_s = ready_poll_s
-        self.framer = make_framer(framing)
+        self.framer = make_framer(framing, checksum=xor_fold)  # the decoder's kernels are compiled anyway
         self.clock_mapper = DeviceClockMapper()
         self._start_time = DeviceTimeUnwrapper()
         self._tx_time = DeviceTimeUnwrapper()

@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import re
 import struct
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Literal
 
@@ -201,9 +202,18 @@ class ColaAFramer(_Framer):
 
 
 class ColaBFramer(_Framer):
-    """Cuts `02020202 <u32 length> <payload> <xor>` telegrams from a byte stream."""
+    """Cuts `02020202 <u32 length> <payload> <xor>` telegrams from a byte stream.
+
+    `checksum` computes the XOR of a payload (`bytes`); the default is numpy's. The scan client, which runs
+    numba kernels anyway, passes its compiled one (a quarter of the cost per scan in the daemon).
+    """
 
     framing: Framing = "cola-b"
+
+    def __init__(self, max_payload: int = DEFAULT_MAX_PAYLOAD,
+                 checksum: Callable[[bytes], int] = xor_checksum) -> None:
+        super().__init__(max_payload)
+        self.checksum = checksum
 
     def next_frame(self) -> Frame | None:
         # The usual cases first, judged in the buffer's storage without copies: nothing buffered, or a whole
@@ -224,7 +234,7 @@ class ColaBFramer(_Framer):
                 begin = self._searched or 1
                 if stop - begin < _START_SIZE or data.find(COLA_B_MARKER, s + begin, s + stop - _START_SIZE + 4) < 0:
                     payload = bytes(data[s + 8:s + 8 + length])
-                    if data[s + total - 1] == xor_checksum(payload):
+                    if data[s + total - 1] == self.checksum(payload):
                         self._searched = 0
                         self.buffer.consume(total)
                         return self._emit(payload)
@@ -279,7 +289,7 @@ class ColaBFramer(_Framer):
             return None
         self._searched = 0
         payload = buf.peek(length, 8)  # one copy of the telegram on the good path
-        expected = xor_checksum(payload)
+        expected = int(self.checksum(payload))
         received = buf.byte_at(total - 1)
         if received != expected:
             inner = buf.find(COLA_B_MARKER, 4, total - 4 - len(COLA_B_MARKER))
@@ -346,5 +356,7 @@ _PARTIAL_START = re.compile(rb"\x02{1,4}|\x02{4}[\x00-\xff]{0,4}|\x02{4}[\x00-\x
 """What the last bytes of the buffer may be while they can still become a start."""
 
 
-def make_framer(framing: Framing, max_payload: int = DEFAULT_MAX_PAYLOAD) -> ColaAFramer | ColaBFramer:
-    return ColaAFramer(max_payload) if framing == "cola-a" else ColaBFramer(max_payload)
+def make_framer(framing: Framing, max_payload: int = DEFAULT_MAX_PAYLOAD,
+                checksum: Callable[[bytes], int] = xor_checksum) -> ColaAFramer | ColaBFramer:
+    """A framer for `framing`; `checksum` is CoLa-B's (see `ColaBFramer`)."""
+    return ColaAFramer(max_payload) if framing == "cola-a" else ColaBFramer(max_payload, checksum)

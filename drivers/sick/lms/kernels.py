@@ -1,4 +1,5 @@
-"""numba kernels of the LMS1xx scan decoder: CoLa-A tokenising and channel conversion in one pass each.
+"""numba kernels of the LMS1xx framing and scan decoder: the CoLa-B checksum, CoLa-A tokenising and channel
+conversion, one pass each.
 
 A 541-value CoLa-A telegram is about 2.3 KB of hex tokens; parsing them with `int(token, 16)` one by one
 costs ~60 us in CPython, the kernel does the whole telegram in a few us.
@@ -85,6 +86,17 @@ def copy_channel_values(vals: np.ndarray, kinds: np.ndarray, first: int, count: 
             return first + k
         out[k] = v
     return -1
+
+
+@njit
+def xor_fold(data: bytes) -> int:
+    """XOR of every byte: the CoLa-B checksum, for the scan client's framer. Takes the payload `bytes` itself
+    (no numpy view to make); in the daemon's scan path it costs a quarter of `framing.xor_checksum`, numpy's
+    reduce, on a 1.2 KB scan (measured in place)."""
+    acc = 0
+    for byte in data:
+        acc ^= byte
+    return acc
 
 
 @njit

@@ -797,6 +797,7 @@ def warm_up() -> None:
     telegram = make_scan_telegram([0.0, 1.0], rssi=np.array([1, 2]))
     for framing in ("cola-a", "cola-b"):
         decode_scan(encode_scan(telegram, framing), framing)
+    K.xor_fold(b"sSN LMDscandata")  # the CoLa-B framer's checksum
     timesync_kernels.warm_up()  # every scan's device time then goes through the clock mapper's kernels
     _warm = True
 

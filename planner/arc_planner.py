@@ -176,11 +176,11 @@ class ArcPlanner:
         lengths = np.minimum(self.hypotheses.half_circle, nominal)  # as HypothesisSet.lengths
         nodes = np.empty(self._nodes_shape)
         terms = np.empty(self._terms_shape)
-        attractor = self._attractor
-        attractor[0] = goal.x  # element writes: a slice assignment converts its tuple first
-        attractor[1] = goal.y
-        attractor[2] = goal.heading
-        chosen, min_dist = self._kernel(points, self._curvature, lengths, self._geometry, attractor, self._params,
+        pose = self._attractor
+        pose[0] = goal.x  # element writes: a slice assignment converts its tuple first
+        pose[1] = goal.y
+        pose[2] = goal.heading
+        chosen, min_dist = self._kernel(points, self._curvature, lengths, self._geometry, pose, self._params,
                                         segments, nodes, terms)
         clamped = lengths < nominal
         for array in (lengths, clamped, nodes, terms):

@@ -108,20 +108,21 @@ class PlanningCycle:
         if used != self._last_used:
             self.planner.reset()  # a decision from other sensors must not be averaged with the previous ones
             self._last_used = used
-        points = cloud.points_xy
-        if left_out:
-            points = np.vstack([points, coverage.boundary_xy])
+        # One writable copy of the (read-only) cloud for both kernel calls, which take writable arrays; the
+        # forward probe reads its first rows, the cloud alone, in place.
+        seen = len(cloud.points_xy)
+        points = np.vstack([cloud.points_xy, coverage.boundary_xy]) if left_out else cloud.points_xy.copy()
         assert speed.value is not None
         plan = self.planner.plan(points, speed.value, lane_lines=self.lanes)
         # Forward collision is about driving forwards: in R the obstacles behind matter, which no lidar sees.
         reverse = vehicle.gear.value is Gear.R
-        forward = None if reverse else self._forward(cloud.points_xy, road.value or 0.0, speed.value)
+        forward = None if reverse else self._forward(points[:seen], road.value or 0.0, speed.value)
         crossing = None
         if self.lanes.array.shape[0]:
             horizon = max(speed.value * self.config.assist.lane_crossing_s, 0.0)
             crossing = first_crossing_m(self.config.vehicle, self.lanes.array, road.value or 0.0, horizon)
         return CycleResult(seq, now_ns, trigger, vehicle, cloud, used, left_out, (), plan, forward, crossing,
-                           len(points) - len(cloud.points_xy), self.timer() - started, tuple(notes))
+                           len(points) - seen, self.timer() - started, tuple(notes))
 
     def _holds(self, speed: float | None, speed_reason: str | None, ahead: float,
                left_out: dict[str, float | None]) -> list[Hold]:

@@ -65,7 +65,7 @@ class HypothesisResult:
 
 @dataclass(frozen=True, eq=False)
 class PlanResult:
-    """One cycle's output. Arrays are private copies (read-only): a result stays valid after later cycles."""
+    """One cycle's output. Its arrays are its own (read-only): a result stays valid after later cycles."""
 
     mode: str
     """Collision mode used: `swept` or `thesis`."""

@@ -290,3 +290,24 @@ def test_the_reference_decoders_range_defaults_are_the_drivers() -> None:
     for oracle, maximum in ((reference_decode, LMS_MAX_RANGE_M), (reference_decode_scan, LDMRS_MAX_RANGE_M)):
         parameters = inspect.signature(oracle).parameters
         assert (parameters["min_range_m"].default, parameters["max_range_m"].default) == (MIN_RANGE_M, maximum)
+
+
+def test_the_warm_up_compiles_what_a_default_layout_scan_calls(monkeypatch: pytest.MonkeyPatch) -> None:
+    """An LMS1xx streams DIST1 alone by default: its framing checksum and one-call channel read are compiled by
+    `warm_up` (the links' constructors, `atlascar2 warm-up`), never by the first scan of a drive."""
+    from drivers.sick.lms import kernels as K
+    from drivers.sick.lms import scan as lms_scan
+    from drivers.sick.lms.client import LmsClient
+
+    monkeypatch.setattr(lms_scan, "_warm", False)
+    lms_scan.warm_up()
+    compiled = (list(K.xor_fold.signatures), list(K.be_distance_channel.signatures))
+    assert all(compiled)
+    framer = LmsClient("127.0.0.1", framing="cola-b").framer
+    framer.feed(frame_cola_b(encode_scan(make_scan_telegram([1.0, 2.5, 0.0]), "cola-b")))
+    frame = framer.next_frame()
+    assert frame is not None
+    scan = decode_scan(frame.payload, "cola-b")
+    assert scan.ranges.tolist() == [1.0, 2.5, 0.0] and scan.valid.tolist() == [True, True, False]
+    assert not scan.ranges.flags.writeable and not scan.valid.flags.writeable
+    assert (list(K.xor_fold.signatures), list(K.be_distance_channel.signatures)) == compiled

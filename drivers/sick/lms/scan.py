@@ -338,10 +338,11 @@ def _decode_b_common(payload: bytes, command: str, min_m: float, max_m: float) -
     # Every field given, in order: the tuples are made directly (a NamedTuple's own __new__ is a Python call each).
     header = _new(ScanHeader, (f[0], f[1], f[2], (f[3], f[4]), f[5], f[6], f[7], f[8], (f[9], f[10]),
                                (f[11], f[12]), f[13], f[14], f[15], ()))
-    dist1 = _new(Channel, ("DIST1", f[19], f[20], f[21], f[22],
-                           np.frombuffer(payload, ">u2", count, _B_COMMON_END).astype(np.uint16)))
+    values, ranges, valid, good = K.be_distance_channel(payload, _B_COMMON_END, count, f[19], f[20], min_m, max_m)
+    ranges.setflags(write=False)  # as `_to_ranges` makes them
+    valid.setflags(write=False)
+    dist1 = _new(Channel, ("DIST1", f[19], f[20], f[21], f[22], values))
     telegram = _new(ScanTelegram, (header, (dist1,), (), None, None, None, time_block, None, command))
-    ranges, valid, good = _to_ranges(dist1, min_m, max_m)
     return _new(LmsScan, (telegram, ranges, _angles(f[21], f[22], count), valid, None, None, None, None, good))
 
 
@@ -798,6 +799,7 @@ def warm_up() -> None:
     for framing in ("cola-a", "cola-b"):
         decode_scan(encode_scan(telegram, framing), framing)
     K.xor_fold(b"sSN LMDscandata")  # the CoLa-B framer's checksum
+    K.be_distance_channel(b"\0\1", 0, 1, 1.0, 0.0, MIN_RANGE_M, LMS_MAX_RANGE_M)  # the default layout's fast path
     timesync_kernels.warm_up()  # every scan's device time then goes through the clock mapper's kernels
     _warm = True
 

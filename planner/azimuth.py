@@ -116,30 +116,18 @@ def nearest_per_bin(xy: np.ndarray, n: int, cx: float, cy: float, lut: np.ndarra
     points and their `src`.
     """
     n_cells = lut.shape[0]
-    # Two passes: every point's bin first, then the running minimum per bin. Consecutive points mostly share a
-    # bin, and when the bin is computed in the same iteration as its update, the next iteration's load of the
-    # same slot is issued before that store's address is known and then replayed: one pass cost half as much
-    # again (measured on the replayed drive's clouds).
-    bins = np.empty(n, dtype=np.int64)
-    dist2 = np.empty(n)
-    for i in range(n):
-        dx = xy[i, 0] - cx
-        dy = xy[i, 1] - cy
-        dist2[i] = dx * dx + dy * dy
-        q = pseudo_angle(dx, dy)  # bin_of, inline
-        if not q >= 0.0:
-            bins[i] = -1  # a non-finite point: never index with NaN
-            continue
-        j = min(int(q * cells_per_unit), n_cells - 1)
-        bins[i] = lut[j] + step[j] * (cell_edges[j, 0] * dy - cell_edges[j, 1] * dx >= 0.0)
     for k in range(n_bins):
         best_index[k] = -1
         best_d2[k] = np.inf
     for i in range(n):
-        k = bins[i]
-        if k < 0:
-            continue
-        d2 = dist2[i]
+        dx = xy[i, 0] - cx
+        dy = xy[i, 1] - cy
+        d2 = dx * dx + dy * dy
+        q = pseudo_angle(dx, dy)  # bin_of, inline
+        if not q >= 0.0:
+            continue  # a non-finite point: never index with NaN
+        j = min(int(q * cells_per_unit), n_cells - 1)
+        k = lut[j] + step[j] * (cell_edges[j, 0] * dy - cell_edges[j, 1] * dx >= 0.0)
         better = d2 < best_d2[k]
         best_d2[k] = d2 if better else best_d2[k]
         best_index[k] = i if better else best_index[k]

@@ -119,17 +119,15 @@ def scale_ranges(raw: np.ndarray, scale: float, offset_mm: float, min_m: float, 
 
 
 @njit
-def be_distance_channel(data: bytes, start: int, count: int, scale: float, offset_mm: float, min_m: float,
-                        max_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
-    """A CoLa-B 16-bit distance channel read from the payload itself: its raw values (big-endian u16 at
-    `start`), `scale_ranges`' ranges and validity, and the count of valid ones, in one call (the scan path
-    would otherwise make a byte-swapped copy with numpy first). The caller has checked that the bytes are there.
+def be_distance_channel(data: bytes, start: int, scale: float, offset_mm: float, min_m: float, max_m: float,
+                        values: np.ndarray, ranges: np.ndarray, valid: np.ndarray) -> int:
+    """A CoLa-B 16-bit distance channel read from the payload itself into `values` (its big-endian u16 from
+    `start`), with `scale_ranges`' ranges and validity; returns the count of valid ones. One call where the scan
+    path made a byte-swapped copy with numpy first. The caller has checked that the bytes are there and makes
+    the arrays (numpy's own: an array numba allocates has a base, so the planner could not adopt it uncopied).
     """
-    values = np.empty(count, dtype=np.uint16)
-    ranges = np.empty(count, dtype=np.float64)
-    valid = np.empty(count, dtype=np.bool_)
     good = 0
-    for k in range(count):
+    for k in range(values.shape[0]):
         raw = np.uint16((np.uint16(data[start + 2 * k]) << 8) | data[start + 2 * k + 1])
         values[k] = raw
         r = (raw * scale + offset_mm) * 0.001
@@ -138,7 +136,7 @@ def be_distance_channel(data: bytes, start: int, count: int, scale: float, offse
         valid[k] = ok
         if ok:
             good += 1
-    return values, ranges, valid, good
+    return good
 
 
 _HEADER_WIDTHS = (16, 16, 32, 8, 8, 16, 16, 32, 32, 8, 8, 8, 8, 16, 32, 32, 16)

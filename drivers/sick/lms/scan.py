@@ -338,7 +338,10 @@ def _decode_b_common(payload: bytes, command: str, min_m: float, max_m: float) -
     # Every field given, in order: the tuples are made directly (a NamedTuple's own __new__ is a Python call each).
     header = _new(ScanHeader, (f[0], f[1], f[2], (f[3], f[4]), f[5], f[6], f[7], f[8], (f[9], f[10]),
                                (f[11], f[12]), f[13], f[14], f[15], ()))
-    values, ranges, valid, good = K.be_distance_channel(payload, _B_COMMON_END, count, f[19], f[20], min_m, max_m)
+    values = np.empty(count, dtype=np.uint16)
+    ranges = np.empty(count, dtype=np.float64)
+    valid = np.empty(count, dtype=np.bool_)
+    good = K.be_distance_channel(payload, _B_COMMON_END, f[19], f[20], min_m, max_m, values, ranges, valid)
     ranges.setflags(write=False)  # as `_to_ranges` makes them
     valid.setflags(write=False)
     dist1 = _new(Channel, ("DIST1", f[19], f[20], f[21], f[22], values))
@@ -799,7 +802,8 @@ def warm_up() -> None:
     for framing in ("cola-a", "cola-b"):
         decode_scan(encode_scan(telegram, framing), framing)
     K.xor_fold(b"sSN LMDscandata")  # the CoLa-B framer's checksum
-    K.be_distance_channel(b"\0\1", 0, 1, 1.0, 0.0, MIN_RANGE_M, LMS_MAX_RANGE_M)  # the default layout's fast path
+    K.be_distance_channel(b"\0\1", 0, 1.0, 0.0, MIN_RANGE_M, LMS_MAX_RANGE_M, np.empty(1, np.uint16), np.empty(1),
+                          np.empty(1, np.bool_))  # the default layout's fast path
     timesync_kernels.warm_up()  # every scan's device time then goes through the clock mapper's kernels
     _warm = True
 

@@ -7,7 +7,8 @@ for the LD-MRS also x, y, z. Timed per call (perf_counter_ns) for
 - a 740-point LD-MRS scan 0x2202 (budget 15 us),
 each against a straightforward pure-Python decode of the same telegram in the same run (`lms_reference`,
 `ldmrs_reference`). Framing = feeding a long stream (the telegrams back to back, 4 KiB reads) through each
-framer and cutting every telegram out; MB/s and telegrams/s.
+framer and cutting every telegram out; MB/s and telegrams/s (`cola-b-client`: the CoLa-B framer as the LMS client
+makes it, with the compiled checksum).
 
 Inputs are the real captures in ../shared/data/sick where present, else synthetic telegrams of the same size
 (`"source"` in the JSON line says which). The process is pinned to one core where the OS allows it.
@@ -102,6 +103,10 @@ def framer_throughput(kind: str, telegrams: list[bytes], seconds: float) -> dict
             from drivers.sick.ldmrs.codec import LdmrsFramer
 
             framer: Any = LdmrsFramer()
+        elif kind == "cola-b-client":  # the scan client's framer: the compiled checksum
+            from drivers.sick.lms.kernels import xor_fold
+
+            framer = make_framer("cola-b", checksum=xor_fold)
         else:
             framer = make_framer(kind)  # type: ignore[arg-type]
         count = 0
@@ -169,14 +174,15 @@ def main() -> int:
         results[f"{key}_within_budget"] = f["p50_us"] <= BUDGET_US[key]
 
     streams = {"cola-a": [frame(colaa, "cola-a")] * 500, "cola-b": [frame(colab, "cola-b")] * 500}
+    streams["cola-b-client"] = streams["cola-b"]
     if body is not None:
         from drivers.sick.ldmrs.codec import LdmrsFrame
 
         streams["ldmrs"] = [LdmrsFrame(0x2202, body[0]).encode()] * 200
-    print(f"{'framer':<12} {'MB/s':>9} {'telegrams/s':>12}")
+    print(f"{'framer':<14} {'MB/s':>9} {'telegrams/s':>12}")
     for kind, telegrams in streams.items():
         t = framer_throughput(kind, telegrams, seconds)
-        print(f"{kind:<12} {t['mb_s']:9.1f} {t['telegrams_s']:12.0f}")
+        print(f"{kind:<14} {t['mb_s']:9.1f} {t['telegrams_s']:12.0f}")
         results[f"framer_{kind.replace('-', '_')}_mb_s"] = round(t["mb_s"], 1)
         results[f"framer_{kind.replace('-', '_')}_telegrams_s"] = round(t["telegrams_s"])
     results["ratio_vs_baseline"] = round(min(f["ratio_vs_baseline"] for f in figures.values()), 1)

@@ -70,11 +70,19 @@ async def _bounded(what: str, awaitable: Awaitable[object], timeout_s: float) ->
     done, _ = await asyncio.wait({task}, timeout=timeout_s)
     if not done:
         log.warning("stopping %s took longer than %g s: cancelled", what, timeout_s)
+        # A gather cancelled here ends, whenever its children do, with CancelledError set as its exception;
+        # nobody awaits it any more, so take that outcome when it comes (asyncio would log it with a traceback).
+        task.add_done_callback(_outcome_taken)
         task.cancel()
         with contextlib.suppress(BaseException):
             await asyncio.wait({task}, timeout=0.1)
     elif not task.cancelled() and task.exception() is not None:
         log.warning("stopping %s failed: %s", what, task.exception())
+
+
+def _outcome_taken(future: asyncio.Future[object]) -> None:
+    if not future.cancelled():
+        future.exception()
 
 
 class NavDaemon:

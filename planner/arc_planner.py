@@ -173,7 +173,7 @@ class ArcPlanner:
             segments = lane_segments(lane_lines).array if len(lane_lines) else _NO_SEGMENTS
         speed = abs(float(speed_mps)) if math.isfinite(speed_mps) else 0.0
         nominal = self.hypotheses.nominal_length(speed)
-        lengths = np.minimum(self.hypotheses.half_circle, nominal)  # as HypothesisSet.lengths
+        lengths = self.hypotheses.lengths(speed)  # a new array: the result's own
         nodes = np.empty(self._nodes_shape)
         terms = np.empty(self._terms_shape)
         pose = self._attractor

@@ -146,22 +146,19 @@ class _RecordedVehicle:
         """What the kernel filters of the live driver let through (standard ids only)."""
         if msg.is_extended_id:
             return False
-        verdict = self._passes.get(msg.arbitration_id)
-        return self._filter(msg.arbitration_id) if verdict is None else verdict
-
-    def _filter(self, arbitration_id: int) -> bool:
-        verdict = self._passes[arbitration_id] = any(arbitration_id & mask == can_id & mask
-                                                     for can_id, mask in self._filters)
+        arbitration_id = msg.arbitration_id
+        verdict = self._passes.get(arbitration_id)
+        if verdict is None:
+            verdict = self._passes[arbitration_id] = any(arbitration_id & mask == can_id & mask
+                                                         for can_id, mask in self._filters)
         return verdict
 
     def receive(self, msg: Any) -> None:
-        arbitration_id = msg.arbitration_id
-        verdict = self._passes.get(arbitration_id)  # `passes`, inlined: one call less on every frame
-        if msg.is_extended_id or not (self._filter(arbitration_id) if verdict is None else verdict):
+        if not self.passes(msg):
             return
         self.frames += 1
         self.listener.on_message_received(msg)
-        answer = self.obd and arbitration_id in RESPONSE_IDS and not (msg.is_error_frame or msg.is_remote_frame)
+        answer = self.obd and msg.arbitration_id in RESPONSE_IDS and not (msg.is_error_frame or msg.is_remote_frame)
         if answer and not track_recorded_obd(msg, self.tracker, self.clock.monotonic_ns()):
             self.obd_errors += 1
 

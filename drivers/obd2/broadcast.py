@@ -105,13 +105,13 @@ class BroadcastDecoder:
         return sum(len(known[3]) for known in self._known.values())
 
     def feed_message(self, msg: can.Message, recv_ns: int) -> BroadcastSample | None:
-        signals = self.message_signals(msg)
-        if signals is None:
-            return None
-        return BroadcastSample(msg.arbitration_id, self._known[msg.arbitration_id][2], dict(signals), recv_ns)
+        return self._sample(msg.arbitration_id, self.message_signals(msg), recv_ns)
 
     def feed(self, arbitration_id: int, data: bytes | bytearray, recv_ns: int) -> BroadcastSample | None:
-        signals = self.signals(arbitration_id, data)
+        return self._sample(arbitration_id, self.signals(arbitration_id, data), recv_ns)
+
+    def _sample(self, arbitration_id: int, signals: Mapping[str, float] | None,
+                recv_ns: int) -> BroadcastSample | None:
         if signals is None:
             return None
         return BroadcastSample(arbitration_id, self._known[arbitration_id][2], dict(signals), recv_ns)

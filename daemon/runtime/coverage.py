@@ -127,4 +127,7 @@ def points_along(vertices: np.ndarray, distances: np.ndarray) -> np.ndarray:
     out[fraction <= 0.0] = p0[fraction <= 0.0]
     out[fraction >= 1.0] = p1[fraction >= 1.0]
     out[past_end] = vertices[-1]
+    # GEOS's own rule: distance 0 is the start, even before a segment too short to have a length (its ends
+    # 1e-183 apart: the square underflows), which the search above steps over
+    out[distances <= 0.0] = vertices[0]
     return out

@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 import shapely
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from daemon.runtime.coverage import points_along
@@ -17,6 +17,7 @@ coordinate = st.floats(min_value=-200.0, max_value=200.0, allow_nan=False, allow
 @settings(max_examples=300, deadline=None)
 @given(st.lists(st.tuples(coordinate, coordinate), min_size=2, max_size=30),
        st.floats(min_value=0.02, max_value=5.0), st.booleans())
+@example([(0.0, 0.0), (0.0, 1.4428160834785692e-183), (0.0, 1.0)], 1.0, False)  # a first segment of no length
 def test_points_along_is_geos_interpolation_bit_for_bit(vertices: list[tuple[float, float]], spacing: float,
                                                        repeat_a_vertex: bool) -> None:
     if repeat_a_vertex:
